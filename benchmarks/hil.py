@@ -30,17 +30,15 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
 
-from gnnmpc_lite.io import atomic_open, load_model, write_atomic  # noqa: E402
-from gnnmpc_lite.tracking import make_reference, run_tracking, trunk_controller  # noqa: E402
+from gnnmpc_lite.io import atomic_open, load_model, write_atomic
+from gnnmpc_lite.tracking import make_reference, run_tracking, trunk_controller
 
 _FAULTS = ("drop_byte", "corrupt_byte", "bad_crc", "garbage", "drop_tx", "corrupt_tx", "no_reply")
 REALISTIC = dict(tau=0.02, baudrate=1_000_000, latency=0.001)

@@ -7,15 +7,13 @@ Run ``python benchmarks/linearize.py`` (``--quick`` for a short run). Flops are 
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _timing import dgemm_gflops, median_time  # noqa: E402
+from benchmarks._timing import dgemm_gflops, median_time
 
-from gnnmpc_lite import GNNConfig, GNNDynamics, chain  # noqa: E402
+from gnnmpc_lite import GNNConfig, GNNDynamics, chain
 
 
 def run(sizes=(4, 100, 1000), horizon: int = 20, repeats: int = 7):

@@ -17,19 +17,17 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
 
-from gnnmpc_lite.io import load_model, write_atomic  # noqa: E402
-from gnnmpc_lite.obstacles import Obstacle, obstacle_constraints, obstacle_distances  # noqa: E402
-from gnnmpc_lite.qp import QPSettings, QPSolver  # noqa: E402
-from gnnmpc_lite.tracking import make_reference, run_tracking, trunk_controller  # noqa: E402
+from gnnmpc_lite.io import load_model, write_atomic
+from gnnmpc_lite.obstacles import Obstacle, obstacle_distances, obstacle_rows
+from gnnmpc_lite.qp import QPSettings, QPSolver
+from gnnmpc_lite.tracking import make_reference, run_tracking, trunk_controller
 
 
 class _CountingSolver(QPSolver):
@@ -52,7 +50,7 @@ def run(model, avoid: bool, seconds: float, radius_mm=40.0, period=10.0, obstacl
     ob = Obstacle(ref.x[int(round(period / 4 / plant.dt)), -1, :3], 1e-3 * obstacle_mm)
     plant.set_obstacle(0, ob.center, ob.radius)
     solver = _CountingSolver(QPSettings(check_termination=10))
-    fn = (lambda x_hat: obstacle_constraints(x_hat, [ob], margin=1e-3 * margin_mm)) if avoid else None
+    fn = (lambda x_hat, step: obstacle_rows(x_hat, [ob], margin=1e-3 * margin_mm)) if avoid else None
     ctrl = trunk_controller(model, plant, ref, solver=solver, constraint_fn=fn)
     res = run_tracking(plant, ctrl, ref, seconds)
     s = res.summary()

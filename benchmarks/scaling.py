@@ -16,22 +16,20 @@ import argparse
 import csv
 import math
 import os
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _timing import dgemm_gflops, median_time  # noqa: E402
+from benchmarks._timing import dgemm_gflops, median_time
 
-from gnnmpc_lite.condense import condense  # noqa: E402
-from gnnmpc_lite.dense_condense import dense_condense  # noqa: E402
-from gnnmpc_lite.graph import chain  # noqa: E402
-from gnnmpc_lite.io import atomic_open  # noqa: E402
-from gnnmpc_lite.ocp import OCP, NodeConstraint  # noqa: E402
-from gnnmpc_lite.qp import QPSolver  # noqa: E402
-from gnnmpc_lite.sparse_qp import sparse_qp  # noqa: E402
+from gnnmpc_lite.condensing import condense
+from gnnmpc_lite.oracles import dense_condense
+from gnnmpc_lite.graph import chain
+from gnnmpc_lite.io import atomic_open
+from gnnmpc_lite.ocp import OCP, NodeConstraint
+from gnnmpc_lite.qp import QPSolver
+from gnnmpc_lite.oracles import sparse_qp
 
 FULL_SIZES = (1, 4, 10, 30, 100, 300, 1000)
 QUICK_SIZES = (1, 4, 10, 30, 100)

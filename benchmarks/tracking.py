@@ -18,17 +18,15 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
 
-from gnnmpc_lite.io import load_model, write_atomic  # noqa: E402
-from gnnmpc_lite.tracking import make_reference, run_tracking, trunk_controller  # noqa: E402
+from gnnmpc_lite.io import load_model, write_atomic
+from gnnmpc_lite.tracking import make_reference, run_tracking, trunk_controller
 
 FLAT = {"arc": False}
 CASES = [  # name, shape, TrunkSim keyword arguments, controller overrides[, reference options]

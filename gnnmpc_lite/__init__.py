@@ -4,30 +4,33 @@ Only ``numpy``, ``scipy`` and ``osqp`` are needed to import this package; the si
 the hardware interface (``pyserial``) and plotting (``matplotlib``) are imported where they are used.
 """
 
-from .condense import CondensedQP, CondenseStats, condense, expand
-from .dense_condense import dense_condense
+from ._checks import NonFiniteError
+from .condensing import CondensedQP, Condenser, CondenseStats, CPattern, condense, expand
 from .gnn import GNNConfig, GNNDynamics, Normalization
 from .graph import Graph, chain
 from .hardware import DynamixelBus, SimInputPlant, TrunkRobot, hil_trunk, open_bus
 from .io import load_model, save_model
 from .linear import LinearGraphDynamics
 from .mlp import MLP
-from .mpc import TIMING_KEYS, SQPRTIController
-from .mpc_terms import add_rate_penalty, low_pass, ocp_at, rate_penalty_hessian, tracking_ocp
+from .mpc import TIMING_KEYS, SQPRTIController, low_pass, ocp_at
 from .obstacles import Obstacle, obstacle_constraints, obstacle_distances
-from .ocp import OCP, NodeConstraint
+from .ocp import OCP, rate_penalty_hessian, tracking_ocp
+from .oracles import SparseQP, dense_condense, sparse_qp
 from .qp import QPError, QPResult, QPSettings, QPSolver, QPStatus
 from .references import Reference, circle, figure_eight, from_trajectory, rest
 from .sim import TrunkParams, quasi_periodic, random_walk
-from .sparse_qp import SparseQP, sparse_qp
 from .tracking import TRUNK_TUNING, TrackingResult, run_tracking, trunk_controller
+from .terms import CostTerms, NodeConstraint, NodeRows
 from .train import History, TrainConfig, fit
 
 __version__ = "0.1.0"
 
 __all__ = [
+    "CPattern",
     "CondenseStats",
     "CondensedQP",
+    "Condenser",
+    "CostTerms",
     "DynamixelBus",
     "GNNConfig",
     "GNNDynamics",
@@ -36,6 +39,8 @@ __all__ = [
     "LinearGraphDynamics",
     "MLP",
     "NodeConstraint",
+    "NodeRows",
+    "NonFiniteError",
     "Normalization",
     "OCP",
     "Obstacle",
@@ -54,7 +59,6 @@ __all__ = [
     "TrainConfig",
     "TrunkParams",
     "TrunkRobot",
-    "add_rate_penalty",
     "chain",
     "circle",
     "condense",

@@ -4,7 +4,15 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["as_float_array", "as_index_array", "check_shape", "reject_unknown"]
+__all__ = ["NonFiniteError", "as_float_array", "as_index_array", "as_int", "check_shape", "reject_unknown"]
+
+
+class NonFiniteError(ValueError):
+    """A NaN or inf where finite numbers are required: a measurement, a model output, a file's contents.
+
+    A ``ValueError`` subclass, so callers that catch ``ValueError`` keep working; the controller catches this
+    type (not message text) to fall back instead of acting on non-finite numbers.
+    """
 
 
 def as_float_array(value, name: str, shape: tuple | None = None, *, finite: bool = True) -> np.ndarray:
@@ -22,7 +30,7 @@ def as_float_array(value, name: str, shape: tuple | None = None, *, finite: bool
         check_shape(arr, name, shape)
     if finite and not np.all(np.isfinite(arr)):
         bad = int(np.size(arr) - np.count_nonzero(np.isfinite(arr)))
-        raise ValueError(f"`{name}` must be finite, got {bad} NaN/inf entr{'y' if bad == 1 else 'ies'}")
+        raise NonFiniteError(f"`{name}` must be finite, got {bad} NaN/inf entr{'y' if bad == 1 else 'ies'}")
     return arr
 
 
@@ -57,3 +65,17 @@ def reject_unknown(kwargs: dict, where: str) -> None:
     """Refuse unknown keyword arguments, naming them."""
     if kwargs:
         raise TypeError(f"{where} got unexpected keyword argument(s): {', '.join(sorted(kwargs))}")
+
+
+def as_int(value, name: str, low: int | None = None, high: int | None = None) -> int:
+    """Return ``value`` as a Python int, refusing bools, floats, strings and values outside ``[low, high]``."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+        raise TypeError(f"`{name}` must be an int, got {type(value).__name__} {value!r}")
+    v = int(value)
+    if (low is not None and v < low) or (high is not None and v > high):
+        if high is None:
+            raise ValueError(f"`{name}` must be >= {low}, got {v}")
+        if low is None:
+            raise ValueError(f"`{name}` must be <= {high}, got {v}")
+        raise ValueError(f"`{name}` must lie in [{low}, {high}], got {v}")
+    return v

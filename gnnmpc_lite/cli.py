@@ -15,16 +15,14 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-DATA = ROOT / "data"
-DEFAULT_MODEL = DATA / "trunk_gnn.npz"
-DEFAULT_TRAIN = DATA / "trunk_train.npz"
-DEFAULT_EVAL = DATA / "trunk_eval.npz"
+from .data import DATA_DIR as DATA
+from .data import DEFAULT_EVAL, DEFAULT_MODEL, DEFAULT_TRAIN
+
+ROOT = DATA.parent
 
 # The shipped files: training set (50 x 20 s, mixed excitation, seeds 0..49) and held-out evaluation set
 # (10 x 10 s quasi-periodic, seeds 10000..10009, cut into 100 windows of 1 s). Seeds are disjoint.
 TRAIN_SEED, EVAL_SEED = 0, 10_000
-RW_KNOT = 10  # control steps between random-walk knots
 
 
 def _progress_bar(done: int, total: int, eta: float) -> None:
@@ -35,30 +33,9 @@ def _progress_bar(done: int, total: int, eta: float) -> None:
     sys.stderr.flush()
 
 
-def excitation_signal(kind: str, dt: float, u_min, u_max):
-    """The signal callable ``(steps, rng) -> (steps, nu)`` of ``gnnmpc_lite.data.collect`` for an excitation kind.
-
-    ``mixed`` draws random walk or quasi-periodic with equal probability per trajectory (from its own seed).
-    The random walk takes a step every ``RW_KNOT`` control steps (std 8 % of the range per knot) and is linearly
-    interpolated in between: a walk with a fresh step every 10 ms excites the fast tendon and disc modes that
-    no controller input contains, and a one-step model spends its capacity on them.
-    """
-    from .sim.excitation import quasi_periodic, random_walk
-
-    def signal(steps, rng):
-        k = kind if kind != "mixed" else ("random_walk" if rng.random() < 0.5 else "quasi_periodic")
-        if k == "quasi_periodic":
-            return quasi_periodic(steps, dt, u_min, u_max, rng)
-        n_knots = steps // RW_KNOT + 2
-        knots = random_walk(n_knots, dt * RW_KNOT, u_min, u_max, rng, step_std=0.08)
-        t = np.arange(steps) / RW_KNOT
-        return np.stack([np.interp(t, np.arange(n_knots), knots[:, j]) for j in range(knots.shape[1])], axis=1)
-
-    return signal
-
-
 def cmd_collect(args) -> int:
     from .data import collect
+    from .sim.excitation import excitation_signal
     from .sim.trunk import TrunkSim
 
     sim = TrunkSim()
@@ -98,17 +75,9 @@ def cmd_train(args) -> int:
     return 0
 
 
-def evaluate_rmse_mm(model_path, data_path, window_s: float = 1.0) -> np.ndarray:
-    """End-effector open-loop RMSE (mm) of a model on every ``window_s`` window of a dataset (Table I)."""
-    from .data import load_dataset, open_loop_rmse, windows
-    from .io import load_model
-
-    model, ds = load_model(model_path), load_dataset(data_path)
-    xs, us = windows(ds, int(round(window_s / ds.dt)))
-    return 1e3 * open_loop_rmse(model, xs, us)
-
-
 def cmd_evaluate(args) -> int:
+    from .data import evaluate_rmse_mm
+
     rmse = evaluate_rmse_mm(args.model, args.data)
     print(f"{'model':<28}{'windows':>8}{'EE RMSE over 1 s [mm]':>26}")
     print(f"{Path(args.model).name:<28}{rmse.size:>8}{rmse.mean():>17.2f} +- {rmse.std():.2f}")
@@ -116,20 +85,52 @@ def cmd_evaluate(args) -> int:
 
 
 def cmd_bench(args) -> int:
-    script = ROOT / "benchmarks" / f"{args.which}.py"
-    if not script.is_file():
-        raise SystemExit(f"benchmark script not found: {script} (run from a source checkout)")
-    sys.argv = [str(script), *args.rest]
-    runpy.run_path(str(script), run_name="__main__")
+    import importlib.util
+
+    name = f"benchmarks.{args.which}"
+    if importlib.util.find_spec("benchmarks") is None or importlib.util.find_spec(name) is None:
+        raise SystemExit(f"benchmark module {name} not found (install the checkout with `pip install -e .`)")
+    sys.argv = [name, *args.rest]
+    runpy.run_module(name, run_name="__main__", alter_sys=True)
     return 0
 
 
 def cmd_track(args) -> int:
-    from .tracking import track_main
-
     summary = track_main(args)
     print(json.dumps(summary, indent=2))
     return 0
+
+
+def track_main(args) -> dict:
+    """``gnnmpc-lite track``: closed-loop GNN-MPC on the MuJoCo trunk; writes ``--plot/--csv/--json``.
+
+    ``args`` has ``shape, radius_mm, period, seconds, model`` and optional ``plot, csv, json`` paths.
+    Returns the :meth:`TrackingResult.summary` dict.
+    """
+    from .io import load_model
+    from .sim.trunk import TrunkSim
+    from .tracking import make_reference, run_tracking, trunk_controller
+
+    model_path = Path(args.model)
+    if not model_path.is_file():
+        raise SystemExit(f"model file not found: {model_path} (train one with `gnnmpc-lite train`)")
+    model = load_model(model_path)
+    plant = TrunkSim()
+    ref = make_reference(args.shape, args.radius_mm, args.period, args.seconds, plant.rest_state(), plant.dt)
+    ctrl = trunk_controller(model, plant, ref)
+    t0 = time.perf_counter()
+
+    def progress(done, total):
+        end = "\n" if done == total or not sys.stderr.isatty() else "\r"
+        if done == total or sys.stderr.isatty() or done % 500 == 0:
+            sys.stderr.write(f"step {done}/{total} ({time.perf_counter() - t0:.0f} s){end}")
+
+    res = run_tracking(plant, ctrl, ref, args.seconds, progress=progress)
+    for name, write in (("plot", res.plot), ("csv", res.to_csv), ("json", res.to_json)):
+        path = getattr(args, name, None)
+        if path is not None:
+            write(path)
+    return res.summary()
 
 
 def build_parser() -> argparse.ArgumentParser:

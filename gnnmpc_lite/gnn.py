@@ -24,7 +24,14 @@ Linearization (Section III-B) gives, with :math:`D^i_x = \partial \Delta v^i / \
 
 :math:`D` is computed in reverse mode: three cotangent rows (one per component of :math:`\Delta v`) pass back
 through :math:`\phi`, and their message part is gathered to every incoming edge and passed back through
-:math:`\psi` — three passes per node and per edge, the cheapest mode for 3 outputs.
+:math:`\psi` — three passes per node and per edge, the cheapest mode for 3 outputs (:mod:`gnnmpc_lite.gnn_jacobian`).
+
+One forward implementation serves everything: :meth:`GNNDynamics.forward` runs the *folded* networks (the
+normalisation multiplied into the first and last layers, built once and cached until the parameters change),
+so it takes raw states and inputs and returns raw :math:`\Delta v`. ``step``, ``rollout`` (stage by stage),
+``linearize`` and training (:meth:`GNNDynamics.backward` maps the folded gradients back to the stored
+parameters) all call it. In SQP-RTI the nominal rollout's activations are the linearization's forward pass:
+:meth:`GNNDynamics.linearize_rollout` keeps them, so a control step makes one forward sweep, not two.
 """
 
 from __future__ import annotations
@@ -33,7 +40,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ._checks import as_float_array
+from ._checks import as_float_array, as_int
+from .gnn_jacobian import jacobian_blocks
 from .graph import Graph
 from .linear import LinearGraphDynamics
 from .mlp import MLP
@@ -41,15 +49,6 @@ from .mlp import MLP
 __all__ = ["GNNConfig", "GNNDynamics", "Normalization"]
 
 NX = 6  # node state [p (3), v (3)]
-_BLOCK_NODES = 1024  # nodes per linearization block (cache-sized temporaries)
-
-
-class _Layers(list):
-    """Hidden layers ``[(W, b), ...]`` of a folded MLP with its linear output layer kept as ``.last``."""
-
-    def __init__(self, layers):
-        super().__init__(layers[:-1])
-        self.last = layers[-1]
 
 
 @dataclass(frozen=True)
@@ -123,6 +122,41 @@ class Normalization:
             setattr(self, name, arr)
 
 
+_PARAMETERS = ("psi", "phi", "norm", "dt", "graph")  # assigning any of these drops the folded networks
+
+
+@dataclass(frozen=True, eq=False)
+class _Folded:
+    """The networks with the normalisation multiplied in: raw ``e``, ``[x, m, u]`` in, raw :math:`\\Delta v` out."""
+
+    psi: MLP
+    phi: MLP
+    diff: object  # x (..., M, 6) -> edge differences x_recv - x_send (..., E, 6)
+    sum: object  # messages (..., E, k) -> per-node sums (..., M, k)
+
+
+def _fold_mlp(net: MLP, r, mu_r, out_scale=None, out_shift=None) -> MLP:
+    """``net`` applied to ``(z - mu) * r`` (``mu_r = mu * r``), its output mapped to ``out * out_scale + out_shift``."""
+    W, b = [w.copy() for w in net.weights], [v.copy() for v in net.biases]
+    b[0] = b[0] - mu_r @ W[0]
+    W[0] = W[0] * r[:, None]
+    if out_scale is not None:
+        W[-1] = W[-1] * out_scale
+        b[-1] = b[-1] * out_scale + out_shift
+    folded = object.__new__(MLP)  # trusted: derived from a validated MLP (may be non-finite mid-divergence)
+    folded.weights, folded.biases = W, b
+    return folded
+
+
+def _unfold_grads(grads, r, mu_r, out_scale=None) -> list:
+    """Gradients of the folded MLP's parameters -> gradients of the stored ones (chain rule of :func:`_fold_mlp`)."""
+    g = list(grads)
+    if out_scale is not None:
+        g[-2], g[-1] = g[-2] * out_scale, g[-1] * out_scale
+    g[0] = r[:, None] * g[0] - np.outer(mu_r, g[1])
+    return g
+
+
 @dataclass(eq=False)
 class GNNDynamics:
     """The GNN dynamics model :math:`x_{k+1} = F(x_k, u_k)` on a fixed graph.
@@ -136,11 +170,16 @@ class GNNDynamics:
     dt : float
         Time step in seconds (the position update :math:`p' = p + \\Delta t v'`).
     psi, phi : MLP
-        Edge network ``6 -> msg_dim`` and node network ``6 + msg_dim + nu -> 3``.
+        Edge network ``6 -> msg_dim`` and node network ``6 + msg_dim + nu -> 3``, on normalised features.
     norm : Normalization
-        Feature scalings, accounted for in every Jacobian.
+        Feature scalings, folded into the networks for evaluation (see the module docstring).
     config : GNNConfig
         The architecture ``psi`` and ``phi`` were built from.
+
+    Notes
+    -----
+    The folded networks are cached. Assigning ``psi``, ``phi``, ``norm``, ``dt`` or ``graph`` drops the cache;
+    after changing weights *in place* call :meth:`params_changed` (training does).
     """
 
     graph: Graph
@@ -154,8 +193,9 @@ class GNNDynamics:
     def __post_init__(self):
         if not isinstance(self.graph, Graph):
             raise TypeError(f"`graph` must be a Graph, got {type(self.graph).__name__}")
-        if not float(self.dt) > 0:
-            raise ValueError(f"`dt` must be positive, got {self.dt}")
+        if isinstance(self.dt, bool) or not isinstance(self.dt, (int, float, np.floating)) or not self.dt > 0 \
+                or not np.isfinite(self.dt):
+            raise ValueError(f"`dt` must be a positive finite float, got {self.dt!r}")
         self.dt, self.nu = float(self.dt), int(self.nu)
         if self.psi.n_in != NX:
             raise ValueError(f"`psi` must take {NX} inputs, got {self.psi.n_in}")
@@ -163,6 +203,11 @@ class GNNDynamics:
         if self.phi.n_in != want or self.phi.n_out != 3:
             raise ValueError(f"`phi` must map {want} -> 3, got {self.phi.n_in} -> {self.phi.n_out}")
         self.norm.validate(self.nu)
+
+    def __setattr__(self, name, value):
+        if name in _PARAMETERS:
+            self.__dict__.pop("_fold", None)
+        super().__setattr__(name, value)
 
     @classmethod
     def init(cls, graph: Graph, nu: int, dt: float, config: GNNConfig | None = None, seed: int = 0) -> "GNNDynamics":
@@ -183,35 +228,57 @@ class GNNDynamics:
         config = GNNConfig() if config is None else config
         if not isinstance(config, GNNConfig):
             raise TypeError(f"`config` must be a GNNConfig, got {type(config).__name__}")
-        if isinstance(nu, bool) or not isinstance(nu, (int, np.integer)) or nu < 1:
-            raise ValueError(f"`nu` must be a positive int, got {nu!r}")
+        nu = as_int(nu, "nu", low=1)
         rng = np.random.default_rng(seed)
         psi = MLP.init((NX, *config.psi_hidden, config.msg_dim), rng)
         phi = MLP.init((NX + config.msg_dim + nu, *config.phi_hidden, 3), rng)
         phi.weights[-1] *= 0.1  # start near the identity dynamics
-        return cls(graph, int(nu), dt, psi, phi, Normalization.identity(int(nu)), config)
+        return cls(graph, nu, dt, psi, phi, Normalization.identity(nu), config)
 
     @property
     def n_node(self) -> int:
         """Number of nodes ``M`` of the model's graph."""
         return self.graph.n_node
 
-    # ------------------------------------------------------------------ forward
-    def _check(self, x, u, batched: bool = True):
-        m, nu = self.graph.n_node, self.nu
-        x = as_float_array(x, "x", (..., m, NX) if batched else (m, NX))
-        u = as_float_array(u, "u", (..., nu) if batched else (nu,))
-        if x.shape[:-2] != u.shape[:-1]:
-            raise ValueError(f"`x` (..., M, 6) and `u` (..., nu) need equal leading axes, got {x.shape} and {u.shape}")
-        return x, u
+    def params_changed(self) -> None:
+        """Drop the cached folded networks after an in-place change of weights or normalisation."""
+        self.__dict__.pop("_fold", None)
 
-    def _features(self, x, u):
-        """Edge inputs ``(..., E, 6)`` and the node-input parts ``xn (..., M, 6)``, ``un (..., M, nu)``."""
+    # ------------------------------------------------------------------ the one forward implementation
+    def _folded(self) -> _Folded:
+        fold = self.__dict__.get("_fold")
+        if fold is None:
+            fold = self.__dict__["_fold"] = self._build_fold()
+        return fold
+
+    def _fold_factors(self):
+        """``(r, mu_r)`` of psi's and phi's inputs: normalised input = raw * r - mu_r."""
+        nm, k = self.norm, self.psi.n_out
+        r_psi = 1.0 / nm.e_std
+        r_phi = np.concatenate([1.0 / nm.x_std, np.ones(k), 1.0 / nm.u_std])
+        mu_phi = np.concatenate([nm.x_mean, np.zeros(k), nm.u_mean])
+        return (r_psi, nm.e_mean * r_psi), (r_phi, mu_phi * r_phi)
+
+    def _build_fold(self) -> _Folded:
         g, nm = self.graph, self.norm
-        en = (x[..., g.receivers, :] - x[..., g.senders, :] - nm.e_mean) / nm.e_std
-        xn = (x - nm.x_mean) / nm.x_std
-        un = np.broadcast_to(((u - nm.u_mean) / nm.u_std)[..., None, :], x.shape[:-1] + (self.nu,))
-        return en, xn, un
+        (r_psi, mu_psi), (r_phi, mu_phi) = self._fold_factors()
+        psi = _fold_mlp(self.psi, r_psi, mu_psi)
+        phi = _fold_mlp(self.phi, r_phi, mu_phi, nm.dv_std, nm.dv_mean)
+        m, e = g.n_node, g.n_edge
+        if e == 0:
+            diff = lambda x: np.zeros(x.shape[:-2] + (0, NX))  # noqa: E731
+            summ = lambda msg: np.zeros(msg.shape[:-2] + (m, msg.shape[-1]))  # noqa: E731
+        elif m * e <= 4096:  # small graphs: dense incidence matrices, one matmul each
+            Dm = np.zeros((e, m))
+            Dm[np.arange(e), g.receivers] += 1.0
+            Dm[np.arange(e), g.senders] -= 1.0
+            Sm = np.zeros((m, e))
+            Sm[g.receivers, np.arange(e)] = 1.0
+            diff, summ = Dm.__matmul__, Sm.__matmul__
+        else:
+            diff = lambda x: x[..., g.receivers, :] - x[..., g.senders, :]  # noqa: E731
+            summ = self._aggregate
+        return _Folded(psi, phi, diff, summ)
 
     def _aggregate(self, msg):
         """Sum messages ``(..., E, k)`` over the incoming edges of each node -> ``(..., M, k)``."""
@@ -220,17 +287,69 @@ class GNNDynamics:
             return np.zeros(msg.shape[:-2] + (self.graph.n_node, msg.shape[-1]))
         return np.einsum("...mdk,md->...mk", msg[..., edge, :], mask.astype(msg.dtype))
 
-    def _forward(self, x, u):
-        en, xn, un = self._features(x, u)
-        msg, psi_acts = self.psi.forward_cache(en)
-        z = np.concatenate([xn, self._aggregate(msg), un], axis=-1)
-        out, phi_acts = self.phi.forward_cache(z)
-        return out, (psi_acts, phi_acts)
+    def _forward(self, x, u, keep: bool = False):
+        """Trusted :meth:`forward`: ``x (..., M, 6)``, ``u (..., nu)`` -> ``dv (..., M, 3)`` [, activations]."""
+        f = self._folded()
+        e = f.diff(x)
+        if keep:
+            msg, psi_acts = f.psi.forward_cache(e)
+        else:
+            msg = f.psi.forward(e)
+        z = np.concatenate([x, f.sum(msg), np.broadcast_to(u[..., None, :], x.shape[:-1] + (self.nu,))], axis=-1)
+        if not keep:
+            return f.phi.forward(z)
+        dv, phi_acts = f.phi.forward_cache(z)
+        return dv, (psi_acts, phi_acts)
 
-    def _integrate(self, x, out):
-        dv = out * self.norm.dv_std + self.norm.dv_mean
+    def forward(self, x, u, *, keep: bool = False):
+        r""":math:`\Delta v^i = \phi(x^i, \sum_j \psi(x^i - x^j), u)` in raw units (Section III-A), batched.
+
+        Parameters
+        ----------
+        x : array_like, shape (..., M, 6)
+        u : array_like, shape (..., nu)
+        keep : bool
+            Also return the activations ``(psi_acts, phi_acts)`` that :meth:`backward` and the Jacobians use.
+
+        Returns
+        -------
+        dv : ndarray, shape (..., M, 3)
+        activations : tuple of lists, only if ``keep``
+        """
+        x, u = self._check(x, u)
+        return self._forward(x, u, keep)
+
+    def integrate(self, x, dv) -> np.ndarray:
+        r"""Semi-implicit Euler: :math:`v' = v + \Delta v`, :math:`p' = p + \Delta t\, v'`; ``(..., M, 6)``."""
         v_next = x[..., 3:] + dv
         return np.concatenate([x[..., :3] + self.dt * v_next, v_next], axis=-1)
+
+    def backward(self, activations, d_dv) -> list:
+        r"""Gradient of a loss with :math:`\partial \ell / \partial \Delta v` = ``d_dv`` (..., M, 3), summed over the batch.
+
+        ``activations`` come from ``forward(x, u, keep=True)``. Returns the gradients in the order
+        ``psi.params + phi.params`` of the *stored* (unfolded) parameters: integration -> node MLP
+        :math:`\phi` -> sum aggregation -> edge MLP :math:`\psi`, then the chain rule of the folding.
+        """
+        f, g, k = self._folded(), self.graph, self.psi.n_out
+        psi_acts, phi_acts = activations
+        (r_psi, mu_psi), (r_phi, mu_phi) = self._fold_factors()
+        phi_grads, d_z = f.phi.backward(phi_acts, d_dv)
+        if g.n_edge:
+            d_msg = d_z[..., g.receivers, NX:NX + k]  # each edge's message feeds only its receiver's sum
+            psi_grads, _ = f.psi.backward(psi_acts, d_msg, need_input=False)
+            psi_grads = _unfold_grads(psi_grads, r_psi, mu_psi)
+        else:
+            psi_grads = [np.zeros_like(p) for p in self.psi.params]
+        return psi_grads + _unfold_grads(phi_grads, r_phi, mu_phi, self.norm.dv_std)
+
+    def _check(self, x, u, batched: bool = True):
+        m, nu = self.graph.n_node, self.nu
+        x = as_float_array(x, "x", (..., m, NX) if batched else (m, NX))
+        u = as_float_array(u, "u", (..., nu) if batched else (nu,))
+        if x.shape[:-2] != u.shape[:-1]:
+            raise ValueError(f"`x` (..., M, 6) and `u` (..., nu) need equal leading axes, got {x.shape} and {u.shape}")
+        return x, u
 
     def step(self, x, u) -> np.ndarray:
         r"""One step :math:`x_{k+1} = F(x_k, u_k)`, batched over leading axes.
@@ -245,7 +364,7 @@ class GNNDynamics:
         ndarray, shape (..., M, 6)
         """
         x, u = self._check(x, u)
-        return self._integrate(x, self._forward(x, u)[0])
+        return self.integrate(x, self._forward(x, u))
 
     def rollout(self, x0, us) -> np.ndarray:
         """Simulate from ``x0 (M, 6)`` under inputs ``us (T, nu)``; returns ``(T+1, M, 6)``, ``[0] = x0``."""
@@ -253,53 +372,9 @@ class GNNDynamics:
         us = as_float_array(us, "us", (None, self.nu))
         xs = np.empty((us.shape[0] + 1,) + x0.shape)
         xs[0] = x0
-        if us.shape[0] == 0:
-            return xs
-        D, S, psi, (Wx, Wm, Wu, b1), phi = self._folded()
-        u_terms = us @ Wu + b1  # the input's share of phi's first layer, one row per stage
-        dt = self.dt
         for k in range(us.shape[0]):
-            x = xs[k]
-            h = D(x)
-            for w, b in psi:
-                h = h @ w + b
-                np.maximum(h, 0.0, out=h)
-            h = x @ Wx + S(h @ psi.last[0] + psi.last[1]) @ Wm + u_terms[k]
-            for w, b in phi:
-                np.maximum(h, 0.0, out=h)
-                h = h @ w + b
-            v = xs[k + 1, :, 3:]
-            np.add(x[:, 3:], h, out=v)
-            np.multiply(v, dt, out=xs[k + 1, :, :3])
-            xs[k + 1, :, :3] += x[:, :3]
+            xs[k + 1] = self.integrate(xs[k], self._forward(xs[k], us[k]))
         return xs
-
-    def _folded(self):
-        r"""The rollout kernel's operators: the normalisation folded into the first and last layers.
-
-        Returns ``D`` (x -> edge features), ``S`` (messages -> per-node sums), psi's hidden layers with ``.last``,
-        phi's first layer split into its x, message and u parts, and phi's remaining layers (last one scaled to
-        :math:`\Delta v`). Mathematically identical to :meth:`step`; rounding differs at the 1e-16 level.
-        """
-        g, nm, k = self.graph, self.norm, self.psi.n_out
-        m, e = g.n_node, g.n_edge
-        W, b = self.psi.weights, self.psi.biases
-        psi = _Layers([(W[0] / nm.e_std[:, None], b[0] - (nm.e_mean / nm.e_std) @ W[0])] + list(zip(W[1:], b[1:])))
-        W, b = self.phi.weights, self.phi.biases
-        W0x, W0m, W0u = W[0][:NX] / nm.x_std[:, None], W[0][NX:NX + k], W[0][NX + k:] / nm.u_std[:, None]
-        b0 = b[0] - (nm.x_mean / nm.x_std) @ W[0][:NX] - (nm.u_mean / nm.u_std) @ W[0][NX + k:]
-        rest = list(zip(W[1:-1], b[1:-1])) + [(W[-1] * nm.dv_std, b[-1] * nm.dv_std + nm.dv_mean)]
-        if m * max(e, 1) <= 4096:  # small graphs: dense incidence matrices, one matmul each
-            Dm = np.zeros((e, m))
-            Dm[np.arange(e), g.receivers] += 1.0
-            Dm[np.arange(e), g.senders] -= 1.0
-            Sm = np.zeros((m, e))
-            Sm[g.receivers, np.arange(e)] = 1.0
-            D, S = Dm.__matmul__, Sm.__matmul__
-        else:
-            D = lambda x: x[g.receivers] - x[g.senders]  # noqa: E731
-            S = self._aggregate
-        return D, S, psi, (W0x, W0m, W0u, b0), rest
 
     # ------------------------------------------------------------------ linearization
     def linearize(self, xs, us) -> LinearGraphDynamics:
@@ -321,49 +396,40 @@ class GNNDynamics:
         xs, us = self._check(xs, us)
         if xs.ndim != 3:
             raise ValueError(f"`xs` must have shape (N, M, 6), got {xs.shape}")
-        n, m = xs.shape[:2]
-        e = self.graph.n_edge
-        A_self, A_edge = np.empty((n, m, NX, NX)), np.empty((n, e, NX, NX))
-        B, c = np.empty((n, m, NX, self.nu)), np.empty((n, m, NX))
-        # Stages are independent: process them in blocks of about _BLOCK_NODES nodes so that the
-        # (nodes, 3, width) temporaries of the reverse passes stay in cache for large M.
-        step = max(1, _BLOCK_NODES // max(m, 1))
-        for k0 in range(0, n, step):
-            sl = slice(k0, k0 + step)
-            A_self[sl], A_edge[sl], B[sl], c[sl] = self._linearize_block(xs[sl], us[sl])
-        return LinearGraphDynamics(A_self=A_self, A_edge=A_edge, B=B, c=c, graph=self.graph)
+        return jacobian_blocks(self, xs, us)
 
-    def _linearize_block(self, xs, us):
-        """Blocks ``A_self, A_edge, B, c`` for stages ``xs (n, M, 6)``, ``us (n, nu)`` (see :meth:`linearize`)."""
-        g, nm, dt = self.graph, self.norm, self.dt
-        n, m = xs.shape[:2]
-        k_msg = self.psi.n_out
-        out, (psi_acts, phi_acts) = self._forward(xs, us)
-        # d out / d z for the three outputs, scaled to d dv / d z: (n, M, 3, 6 + k + nu)
-        Jz = self.phi.jacobian(None, acts=phi_acts) * nm.dv_std[:, None]
-        D_x = Jz[..., :NX] / nm.x_std
-        D_u = Jz[..., NX + k_msg:] / nm.u_std
-        if g.n_edge:
-            rows = Jz[:, g.receivers, :, NX:NX + k_msg]  # (n, E, 3, k): d dv_i / d m_i at each edge's receiver
-            D_e = self.psi.vjp(psi_acts, rows) / nm.e_std  # (n, E, 3, 6): d dv_i / d e_ij
-            D_x = D_x + self._aggregate(D_e.reshape(n, -1, 3 * NX)).reshape(n, m, 3, NX)
-        else:
-            D_e = np.zeros((n, 0, 3, NX))
-        eye = np.eye(3)
-        A_self = np.zeros((n, m, NX, NX))
-        A_self[..., :3, :3] = eye
-        A_self[..., :3, 3:] = dt * eye
-        A_self[..., 3:, 3:] = eye
-        A_self[..., :3, :] += dt * D_x
-        A_self[..., 3:, :] += D_x
-        A_edge = np.concatenate([-dt * D_e, -D_e], axis=-2)
-        B = np.concatenate([dt * D_u, D_u], axis=-2)
-        # c = F(x, u) - A_self x - sum_j A_edge x^j - B u, exact at the point
-        pred = np.einsum("nmab,nmb->nma", A_self, xs) + np.einsum("nmab,nb->nma", B, us)
-        if g.n_edge:
-            msg = np.einsum("neab,neb->nea", A_edge, xs[:, g.senders])
-            pred += self._aggregate(msg)
-        return A_self, A_edge, B, self._integrate(xs, out) - pred
+    def linearize_rollout(self, x0, us) -> tuple[np.ndarray, LinearGraphDynamics]:
+        r"""The nominal rollout and its linearization from one forward sweep (SQP-RTI steps 1-2).
+
+        Equals ``xs = rollout(x0, us)`` and ``linearize(xs[:-1], us)``, but the activations of the rollout are
+        kept and reused by the reverse passes, so the forward pass runs once.
+
+        Parameters
+        ----------
+        x0 : array_like, shape (M, 6)
+        us : array_like, shape (N, nu)
+
+        Returns
+        -------
+        xs : ndarray, shape (N+1, M, 6)
+        lin : LinearGraphDynamics
+        """
+        x0 = as_float_array(x0, "x0", (self.graph.n_node, NX))
+        us = as_float_array(us, "us", (None, self.nu))
+        n = us.shape[0]
+        if n == 0:
+            raise ValueError("`us` must hold at least one stage, got shape (0, nu)")
+        xs = np.empty((n + 1,) + x0.shape)
+        xs[0] = x0
+        stacked = None
+        for k in range(n):
+            dv, (pa, fa) = self._forward(xs[k], us[k], keep=True)
+            if stacked is None:  # one (N, ...) array per layer, filled stage by stage
+                stacked = ([np.empty((n,) + a.shape) for a in pa], [np.empty((n,) + a.shape) for a in fa])
+            for dst, src in zip(stacked[0] + stacked[1], pa + fa):
+                dst[k] = src
+            xs[k + 1] = self.integrate(xs[k], dv)
+        return xs, jacobian_blocks(self, xs[:-1], us, acts=stacked, x_next=xs[1:])
 
     def linearize_flops(self, horizon: int) -> int:
         """Flops of :meth:`linearize` for ``horizon`` stages counted from the layer sizes.
@@ -373,3 +439,4 @@ class GNNDynamics:
         per_node = self.phi.flops_forward() * (1 + 3)
         per_edge = self.psi.flops_forward() * (1 + 3)
         return int(horizon * (self.graph.n_node * per_node + self.graph.n_edge * per_edge))
+

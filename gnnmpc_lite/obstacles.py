@@ -30,7 +30,9 @@ repeated failures) handles it, and the failures are counted.
 
 One row is emitted per (node, stage, obstacle) whether it is active or not, so the QP has a fixed number
 of rows and :class:`~gnnmpc_lite.qp.QPSolver` keeps its OSQP workspace from step to step.
-:func:`obstacle_constraints` is what ``SQPRTIController(constraint_fn=...)`` calls with the nominal.
+:func:`obstacle_rows` gives them in the array form (:class:`~gnnmpc_lite.terms.NodeRows`) that
+``SQPRTIController(constraint_fn=...)`` returns every step; :func:`obstacle_constraints` gives the same rows as
+:class:`~gnnmpc_lite.terms.NodeConstraint` objects, for reading and for a static OCP.
 """
 
 from __future__ import annotations
@@ -40,9 +42,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from ._checks import as_float_array, as_index_array
-from .ocp import NodeConstraint
+from .terms import NodeConstraint, NodeRows
 
-__all__ = ["Obstacle", "obstacle_constraints", "obstacle_distances"]
+__all__ = ["Obstacle", "obstacle_constraints", "obstacle_distances", "obstacle_rows"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -95,10 +97,48 @@ def obstacle_constraints(x_hat, obstacles, margin: float = 0.0, nodes=None, stag
         One per (stage, node), in that order, each with ``K`` rows (one per obstacle, in order) and
         ``stages=(k,)``. Where a nominal coincides with a centre the normal is ``+z``.
     """
+    x_hat, obs, margin, nodes, stages = _checked(x_hat, obstacles, margin, nodes, stages)
+    if not obs:
+        return []
+    C, d = _half_spaces(x_hat, obs, margin, nodes, stages)
+    return [NodeConstraint(node=int(i), C=C[a, b], d=d[a, b], stages=(int(k),))
+            for a, k in enumerate(stages) for b, i in enumerate(nodes)]
+
+
+def obstacle_rows(x_hat, obstacles, margin: float = 0.0, nodes=None) -> NodeRows:
+    r"""The half-spaces of :func:`obstacle_constraints` at every stage ``1..N``, in array form.
+
+    Parameters
+    ----------
+    x_hat : array_like, shape (N+1, M, nx)
+        Nominal node states.
+    obstacles : Obstacle or sequence of Obstacle
+        ``K`` spheres.
+    margin : float
+        Extra clearance (m), ``>= 0``.
+    nodes : sequence of int, optional
+        Constrained nodes (default all ``M``).
+
+    Returns
+    -------
+    NodeRows
+        ``r = m K`` rows per stage, ordered by node, then obstacle.
+    """
+    x_hat, obs, margin, nodes, stages = _checked(x_hat, obstacles, margin, nodes, None)
+    N, nx = x_hat.shape[0] - 1, x_hat.shape[2]
+    if not obs:
+        return NodeRows(np.zeros((N, 0), np.int64), np.zeros((N, 0, nx)), np.zeros((N, 0)))
+    C, d = _half_spaces(x_hat, obs, margin, nodes, stages)  # (N, m, K, nx), (N, m, K)
+    K = len(obs)
+    node = np.broadcast_to(np.repeat(nodes, K), (N, nodes.size * K))
+    return NodeRows(node, C.reshape(N, -1, nx), d.reshape(N, -1))
+
+
+def _checked(x_hat, obstacles, margin, nodes, stages):
     x_hat = as_float_array(x_hat, "x_hat")
     if x_hat.ndim != 3 or x_hat.shape[0] < 2 or x_hat.shape[2] < 3:
         raise ValueError(f"`x_hat` must have shape (N+1, M, nx) with N >= 1 and nx >= 3, got {x_hat.shape}")
-    N, M, nx = x_hat.shape[0] - 1, x_hat.shape[1], x_hat.shape[2]
+    N, M = x_hat.shape[0] - 1, x_hat.shape[1]
     obs = _as_obstacles(obstacles)
     margin = float(as_float_array(margin, "margin", ()))
     if margin < 0:
@@ -109,18 +149,20 @@ def obstacle_constraints(x_hat, obstacles, margin: float = 0.0, nodes=None, stag
     stages = np.arange(1, N + 1) if stages is None else as_index_array(stages, "stages")
     if stages.size and (stages.min() < 1 or stages.max() > N):
         raise ValueError(f"`stages` must lie in [1, {N}], got {stages.tolist()}")
-    if not obs:
-        return []
+    return x_hat, obs, margin, nodes, stages
+
+
+def _half_spaces(x_hat, obs, margin, nodes, stages):
+    """``C (S, m, K, nx)`` and ``d (S, m, K)`` of the supporting planes at the nominal (module docstring)."""
     o = np.stack([ob.center for ob in obs])  # (K, 3)
     rad = np.array([ob.radius for ob in obs]) + margin  # (K,)
     diff = x_hat[stages][:, nodes, None, :3] - o  # (S, m, K, 3)
     dist = np.linalg.norm(diff, axis=-1, keepdims=True)
     normal = np.where(dist > 0, diff / np.where(dist > 0, dist, 1.0), np.array([0.0, 0.0, 1.0]))
-    C = np.zeros(normal.shape[:3] + (nx,))
+    C = np.zeros(normal.shape[:3] + (x_hat.shape[2],))
     C[..., :3] = -normal
     d = -(np.einsum("smkc,kc->smk", normal, o) + rad)
-    return [NodeConstraint(node=int(i), C=C[a, b], d=d[a, b], stages=(int(k),))
-            for a, k in enumerate(stages) for b, i in enumerate(nodes)]
+    return C, d
 
 
 def obstacle_distances(positions, obstacles) -> np.ndarray:

@@ -5,6 +5,8 @@ r"""The optimal control problem (OCP) that the condenser turns into a QP (Sectio
     \min_{u_0,\dots,u_{N-1}} \; \tfrac12 \sum_{k=0}^{N} \sum_{i=1}^{M}
         \lVert x^i_k - x^{i,r}_k \rVert^2_{Q^i_k}
       + \tfrac12 \sum_{k=0}^{N-1} \lVert u_k - u^r_k \rVert^2_{R_k}
+      + \tfrac12 \sum_{k=0}^{N-1} \lVert u_k - u_{k-1} \rVert^2_{S}
+      + \tfrac12 \sum_{k=0}^{N} \sum_{i} \lVert L^i_k x^i_k - t^i_k \rVert^2
     \quad\text{s.t.}\quad x_{k+1} = f_k(x_k, u_k),\; x_0 \text{ given},\;
     u_{\min} \le u_k \le u_{\max},\; C^i_x x^i_k \le d^i_x \;\; (i, k) \in \mathcal S .
 
@@ -12,6 +14,13 @@ The factor :math:`\tfrac12` is part of the cost so that the condensed QP reads
 :math:`\tfrac12 u^\top H u + g^\top u` with :math:`H = \sum_i H^i + \bar R` exactly (no factor 2 anywhere);
 the sparse reference QP uses the same scaling. The stage-0 weight ``Q[0]`` only adds a constant because
 ``x_0`` is fixed; node constraints therefore live on stages ``1..N``.
+
+The input-rate penalty :math:`S` (``rate``) measures the first change from :math:`u_{-1}` = ``u_prev``, the
+input applied before the horizon starts (the paper shifts references by 19 steps on hardware and penalises
+input changes to absorb delays). The least-squares rows :math:`(L, t)` (``cost_terms``,
+:class:`~gnnmpc_lite.terms.CostTerms`) and the array-form rows ``node_rows``
+(:class:`~gnnmpc_lite.terms.NodeRows`) are the per-step, nominal-dependent parts a controller adds
+(obstacle barriers and half-spaces, output tracking); :func:`tracking_ocp` builds the standard problem.
 """
 
 from __future__ import annotations
@@ -20,46 +29,13 @@ from dataclasses import dataclass, field, fields
 
 import numpy as np
 
-from ._checks import as_float_array, as_index_array, reject_unknown
+from ._checks import as_float_array, as_int, reject_unknown
+from .terms import CostTerms, NodeConstraint, NodeRows
 
-__all__ = ["NodeConstraint", "OCP"]
+__all__ = ["NodeConstraint", "OCP", "rate_penalty_hessian", "tracking_ocp"]
 
-
-@dataclass(frozen=True, eq=False)
-class NodeConstraint:
-    r"""Half-space constraints :math:`C^i_x x^i_k \le d^i_x` on one node at a set of stages.
-
-    Parameters
-    ----------
-    node : int
-        The node ``i``.
-    C : array_like, shape (n_c, nx)
-        Rows of :math:`C^i_x`.
-    d : array_like, shape (n_c,)
-        Right-hand side :math:`d^i_x` (``+inf`` allowed: the row is inactive).
-    stages : sequence of int, optional
-        Stages ``k`` in ``[1, N]`` where the constraint holds; ``None`` (default) means all of ``1..N``.
-    """
-
-    node: int
-    C: np.ndarray
-    d: np.ndarray
-    stages: tuple | None = None
-
-    def __post_init__(self):
-        if isinstance(self.node, bool) or not isinstance(self.node, (int, np.integer)):
-            raise TypeError(f"`NodeConstraint.node` must be an int, got {type(self.node).__name__}")
-        C = as_float_array(self.C, "NodeConstraint.C")
-        if C.ndim != 2:
-            raise ValueError(f"`NodeConstraint.C` must have shape (n_c, nx), got {C.shape}")
-        d = as_float_array(self.d, "NodeConstraint.d", (C.shape[0],), finite=False)
-        if np.any(np.isnan(d)) or np.any(d == -np.inf):
-            raise ValueError("`NodeConstraint.d` must not hold NaN or -inf")
-        stages = None if self.stages is None else tuple(int(s) for s in as_index_array(self.stages, "NodeConstraint.stages"))
-        if stages is not None and len(set(stages)) != len(stages):
-            raise ValueError(f"`NodeConstraint.stages` must not repeat a stage, got {list(stages)}")
-        for name, val in (("node", int(self.node)), ("C", C), ("d", d), ("stages", stages)):
-            object.__setattr__(self, name, val)
+#: Fields that change from step to step; ``OCP.replace`` of only these shares the weights' factorisations.
+STEP_FIELDS = ("x_ref", "u_ref", "u_min", "u_max", "state_constraints", "u_prev", "node_rows", "cost_terms")
 
 
 @dataclass(frozen=True, eq=False)
@@ -86,6 +62,14 @@ class OCP:
         Input bounds (default ``-inf`` / ``+inf``); ``u_min <= u_max``.
     state_constraints : sequence of NodeConstraint, optional
         Node half-space constraints on a subset of nodes and stages.
+    rate : array_like, shape (nu, nu) or (nu,), optional
+        Symmetric positive semidefinite input-rate weight :math:`S` (a vector is its diagonal); default none.
+    u_prev : array_like, shape (nu,), optional
+        :math:`u_{-1}`, the input applied before stage 0 (default zeros); only read with ``rate``.
+    node_rows : NodeRows, optional
+        Array-form node constraints, after ``state_constraints`` at every stage.
+    cost_terms : CostTerms, optional
+        Least-squares node cost rows.
 
     Examples
     --------
@@ -103,15 +87,15 @@ class OCP:
     u_min: np.ndarray | None = None
     u_max: np.ndarray | None = None
     state_constraints: tuple = ()
+    rate: np.ndarray | None = None
+    u_prev: np.ndarray | None = None
+    node_rows: NodeRows | None = None
+    cost_terms: CostTerms | None = None
     _derived: dict = field(default_factory=dict, init=False, repr=False, compare=False)
 
     def __post_init__(self):
-        n = self.horizon
-        if isinstance(n, bool) or not isinstance(n, (int, np.integer)):
-            raise TypeError(f"`horizon` must be an int, got {type(n).__name__}")
-        if n < 1:
-            raise ValueError(f"`horizon` must be >= 1, got {n}")
-        object.__setattr__(self, "horizon", int(n))
+        n = as_int(self.horizon, "horizon", low=1)
+        object.__setattr__(self, "horizon", n)
         Q = as_float_array(self.Q, "Q")
         if Q.ndim == 3:
             Q = np.broadcast_to(Q, (n + 1,) + Q.shape)
@@ -122,11 +106,15 @@ class OCP:
             R = np.broadcast_to(R, (n,) + R.shape)
         if R.ndim != 3 or R.shape[0] != n or R.shape[1] != R.shape[2]:
             raise ValueError(f"`R` must have shape (N, nu, nu) with N={n}, or (nu, nu), got {R.shape}")
+        if min(Q.shape[1], Q.shape[2], R.shape[1]) < 1:
+            raise ValueError(f"need at least one node, state and input: `Q` has shape {Q.shape}, `R` {R.shape}")
         _check_psd(Q, "Q")
         _check_psd(R, "R")
         object.__setattr__(self, "Q", _frozen(Q))
         object.__setattr__(self, "R", _frozen(R))
-        for name in ("x_ref", "u_ref", "u_min", "u_max", "state_constraints"):
+        if self.rate is not None:
+            object.__setattr__(self, "rate", _frozen(_rate_matrix(self.rate, self.nu)))
+        for name in STEP_FIELDS:
             object.__setattr__(self, name, self._validated(name, getattr(self, name)))
 
     # ---- validation of the fields that `replace` may change without touching Q ----
@@ -157,17 +145,27 @@ class OCP:
                 if con.stages is not None and any(not 1 <= s <= n for s in con.stages):
                     raise ValueError(f"`state_constraints[{a}].stages` must lie in [1, {n}], got {list(con.stages)}")
             return cons
+        if name == "u_prev":
+            return _frozen(np.zeros(nu) if value is None else as_float_array(value, name, (nu,)))
+        if name == "node_rows":
+            if value is not None and not isinstance(value, NodeRows):
+                raise TypeError(f"`node_rows` must be a NodeRows or None, got {type(value).__name__}")
+            return None if value is None else value.check(n, m, nx)
+        if name == "cost_terms":
+            if value is not None and not isinstance(value, CostTerms):
+                raise TypeError(f"`cost_terms` must be a CostTerms or None, got {type(value).__name__}")
+            return None if value is None else value.check(n, m, nx)
         raise AssertionError(name)
 
     def replace(self, **changes) -> "OCP":
-        """A copy with some of ``x_ref, u_ref, u_min, u_max, state_constraints, Q, R`` replaced.
+        """A copy with some fields replaced (``Q``, ``R``, ``rate`` or any of :data:`STEP_FIELDS`).
 
-        Changing only references, bounds or constraints re-validates just those fields and shares the
-        weight factorisations, so shifting references in a receding horizon loop is cheap.
+        Changing only step fields (references, bounds, constraints, ``u_prev``, node rows, cost terms)
+        re-validates just those and shares the weight factorisations, so a receding-horizon loop is cheap.
         """
-        allowed = {"x_ref", "u_ref", "u_min", "u_max", "state_constraints", "Q", "R"}
+        allowed = set(STEP_FIELDS) | {"Q", "R", "rate"}
         reject_unknown({k: v for k, v in changes.items() if k not in allowed}, "OCP.replace()")
-        if "Q" in changes or "R" in changes:
+        if {"Q", "R", "rate"} & set(changes):
             kw = {f.name: getattr(self, f.name) for f in fields(self) if f.init}
             kw.update(changes)
             return OCP(**kw)
@@ -177,7 +175,7 @@ class OCP:
         # weights unchanged: share their factors; constraint rows only if the constraints are unchanged
         keep = {k: v for k, v in self._derived.items() if k != "rows" or "state_constraints" not in changes}
         object.__setattr__(new, "_derived", keep)
-        for name in ("x_ref", "u_ref", "u_min", "u_max", "state_constraints"):  # u_min before u_max
+        for name in STEP_FIELDS:  # u_min before u_max
             if name in changes:
                 object.__setattr__(new, name, new._validated(name, changes[name]))
         if "u_min" in changes and "u_max" not in changes:
@@ -254,8 +252,86 @@ class OCP:
 
     @property
     def n_state_rows(self) -> int:
-        """Number of node-constraint rows over the horizon."""
-        return sum(r[0].size for r in self.constraint_rows())
+        """Number of node-constraint rows over the horizon (``state_constraints`` and ``node_rows``)."""
+        extra = 0 if self.node_rows is None else self.node_rows.node.size
+        return sum(r[0].size for r in self.constraint_rows()) + extra
+
+
+def tracking_ocp(horizon: int, n_node: int, nu: int, *, weights=None, q_pos: float = 1e4, q_vel: float = 0.0,
+                 q_terminal: float = 1.0, r: float = 1e-2, rate=None, u_min=None, u_max=None,
+                 state_constraints=()) -> OCP:
+    r"""The standard position-tracking OCP: :math:`Q^i_k = w_i \operatorname{diag}(q_p I_3, q_v I_3)`,
+    :math:`Q^i_N = q_T Q^i_k`, :math:`R_k = r I`, optional rate weight :math:`S`.
+
+    Parameters
+    ----------
+    horizon, n_node, nu : int
+        ``N``, ``M``, ``n_u``.
+    weights : array_like, shape (M,), optional
+        Node weight pattern :math:`w_i` (e.g. ``Reference.weights``); default only the last node.
+    q_pos, q_vel : float
+        Position (1/m^2) and velocity (s^2/m^2) weights.
+    q_terminal : float
+        Factor on the terminal stage.
+    r : float
+        Input weight (per input unit squared).
+    rate : array_like, shape (nu, nu) or (nu,), optional
+        Input-rate weight :math:`S`.
+    u_min, u_max : array_like, shape (nu,), optional
+        Input bounds.
+    state_constraints : sequence of NodeConstraint
+
+    Returns
+    -------
+    OCP
+        With zero references; the controller fills them in (:func:`gnnmpc_lite.mpc.ocp_at`).
+    """
+    n_node = as_int(n_node, "n_node", low=1)
+    if weights is None:
+        weights = np.zeros(n_node)
+        weights[-1] = 1.0
+    w = as_float_array(weights, "weights", (n_node,))
+    block = np.diag([q_pos] * 3 + [q_vel] * 3)
+    Q = np.broadcast_to(w[:, None, None] * block, (as_int(horizon, "horizon", low=1) + 1, n_node, 6, 6)).copy()
+    Q[-1] *= q_terminal
+    return OCP(horizon=horizon, Q=Q, R=r * np.eye(as_int(nu, "nu", low=1)), u_min=u_min, u_max=u_max,
+               state_constraints=tuple(state_constraints), rate=rate)
+
+
+def rate_penalty_hessian(S, horizon: int) -> np.ndarray:
+    r"""Hessian :math:`D^\top \bar S D` of :math:`\tfrac12 \sum_{k=0}^{N-1} \lVert u_k - u_{k-1} \rVert^2_S`.
+
+    With :math:`D` the stage difference operator (:math:`(Du)_k = u_k - u_{k-1}`, :math:`u_{-1}` moved to the
+    linear term :math:`g_0 \mathrel{-}= S u_{-1}`), the result is block-tridiagonal in the stacking order
+    ``(u_0, ..., u_{N-1})``: diagonal blocks :math:`2S` (the last one :math:`S`), off-diagonal blocks :math:`-S`.
+
+    Parameters
+    ----------
+    S : array_like, shape (nu, nu) or (nu,)
+        Symmetric positive semidefinite rate weight (a vector is its diagonal).
+    horizon : int
+
+    Returns
+    -------
+    ndarray, shape (N nu, N nu)
+    """
+    S = as_float_array(S, "rate_penalty")
+    S = _rate_matrix(S, S.shape[0] if S.ndim else 0)
+    N = as_int(horizon, "horizon", low=1)
+    D = np.eye(N) - np.eye(N, k=-1)
+    return np.kron(D.T @ D, S)
+
+
+def _rate_matrix(S, nu: int) -> np.ndarray:
+    """``S`` as a checked symmetric PSD ``(nu, nu)`` matrix (a vector is its diagonal)."""
+    S = as_float_array(S, "rate_penalty")
+    if S.ndim == 1:
+        S = np.diag(S)
+    if S.shape != (nu, nu):
+        raise ValueError(f"`rate_penalty` must have shape (nu, nu)=({nu}, {nu}) or (nu,)=({nu},), got {S.shape}")
+    if np.any(np.abs(S - S.T) > 1e-12 * max(1.0, np.abs(S).max())) or np.linalg.eigvalsh(S).min() < -1e-12:
+        raise ValueError("`rate_penalty` must be symmetric positive semidefinite")
+    return S
 
 
 def _frozen(arr: np.ndarray) -> np.ndarray:

@@ -25,7 +25,13 @@ __all__ = ["QPError", "QPResult", "QPSettings", "QPSolver", "QPStatus"]
 
 
 class QPStatus(str, enum.Enum):
-    """Outcome of a solve; compares equal to its string value (``QPStatus.SOLVED == "solved"``)."""
+    """Outcome of a solve or of a control step; compares equal to its string value (``QPStatus.SOLVED == "solved"``).
+
+    The solver's outcomes map OSQP's statuses; ``SOLVER_ERROR`` is an exception inside OSQP (the workspace is
+    dropped and set up afresh next time). The controller (:class:`~gnnmpc_lite.mpc.SQPRTIController`) adds
+    ``NON_FINITE_MEASUREMENT``, ``NON_FINITE_DATA`` (the model's rollout or linearization) and
+    ``NON_FINITE_SOLUTION``: one enum for both, so failures are told apart by type, not by message text.
+    """
 
     SOLVED = "solved"
     SOLVED_INACCURATE = "solved_inaccurate"
@@ -39,6 +45,9 @@ class QPStatus(str, enum.Enum):
     NON_FINITE_DATA = "non_finite_data"
     INTERRUPTED = "interrupted"
     UNSOLVED = "unsolved"
+    SOLVER_ERROR = "solver_error"
+    NON_FINITE_MEASUREMENT = "non_finite_measurement"
+    NON_FINITE_SOLUTION = "non_finite_solution"
 
 
 _FROM_OSQP = {
@@ -191,7 +200,7 @@ class QPSolver:
     Examples
     --------
     >>> import numpy as np
-    >>> from gnnmpc_lite.condense import CondensedQP
+    >>> from gnnmpc_lite.condensing import CondensedQP
     >>> qp = CondensedQP(H=np.eye(2), g=np.array([-1.0, 0.0]), C=np.eye(2), l=-np.ones(2), u=0.5 * np.ones(2))
     >>> res = QPSolver().solve(qp)
     >>> res.status == "solved", np.round(res.x, 3).tolist()
@@ -229,7 +238,11 @@ class QPSolver:
             Never raises for solver failure; the status says what happened (see :meth:`QPResult.raise_for_status`).
         """
         t0 = time.perf_counter()
-        H, g, C, lo, up = qp.H, np.asarray(qp.g, float), qp.C, np.asarray(qp.l, float), np.asarray(qp.u, float)
+        H, g, C, lo, up = qp.H, qp.g, qp.C, qp.l, qp.u
+        for name, arr in (("H", H), ("g", g), ("C", C), ("l", lo), ("u", up)):
+            if np.iscomplexobj(arr.data if sp.issparse(arr) else arr):
+                raise TypeError(f"QP `{name}` must be real, got a complex array")
+        g, lo, up = np.asarray(g, float), np.asarray(lo, float), np.asarray(up, float)
         n, m = g.shape[0], lo.shape[0]
         if H.shape != (n, n) or C.shape != (m, n) or up.shape != (m,) or g.ndim != 1:
             raise ValueError(f"QP shapes disagree: H {H.shape}, g {g.shape}, C {C.shape}, l {lo.shape}, u {up.shape}")
@@ -238,26 +251,40 @@ class QPSolver:
         Hd = H.data if sp.issparse(H) else H
         Cd = C.data if sp.issparse(C) else C
         if not (np.all(np.isfinite(Hd)) and np.all(np.isfinite(g)) and np.all(np.isfinite(Cd))):
-            nan = np.full(n, np.nan)
-            return QPResult(nan, np.full(m, np.nan), QPStatus.NON_FINITE_DATA, 0, time.perf_counter() - t0)
+            return _failed(QPStatus.NON_FINITE_DATA, n, m, t0)
+        if n == 0:
+            return _failed(QPStatus.SOLVER_ERROR, n, m, t0)
+        if not sp.issparse(H):
+            H = np.asarray(H, float)
+            if np.any(np.abs(H - H.T) > 1e-9 * max(1.0, float(np.abs(H).max()))):
+                raise ValueError("QP `H` must be symmetric (OSQP would read only its upper triangle)")
+            if not _is_psd(H):
+                return _failed(QPStatus.NON_CONVEX, n, m, t0)
         P_pat, P_val = _upper_pattern(H)
-        A_pat, A_val = self._c_pattern(C)
+        A_pat, A_val = self._c_pattern(C, getattr(qp, "C_pattern", None))
         key = (n, m, P_pat, A_pat)
         fresh = self._key is None or not _same_key(key, self._key)
-        if fresh:
-            self._solver = osqp.OSQP()
-            self._solver.setup(P=_csc(P_pat, P_val, (n, n)), q=g, A=_csc(A_pat, A_val, (m, n)), l=lo, u=up,
-                               **self.settings.osqp_kwargs())
-            self._key = key
-        else:
-            self._solver.update(q=g, l=lo, u=up, Px=P_val, Ax=A_val)
-        if x_init is not None or y_init is not None:
-            xi = None if x_init is None else as_float_array(x_init, "x_init", (n,))
-            yi = None if y_init is None else as_float_array(y_init, "y_init", (m,))
-            self._solver.warm_start(x=xi, y=yi)
-        elif not warm_start and not fresh:
-            self._solver.warm_start(x=np.zeros(n), y=np.zeros(m))
-        res = self._solver.solve(raise_error=False)
+        try:
+            if fresh:
+                self._solver, self._key = None, None
+                solver = osqp.OSQP()
+                solver.setup(P=_csc(P_pat, P_val, (n, n)), q=g, A=_csc(A_pat, A_val, (m, n)), l=lo, u=up,
+                             **self.settings.osqp_kwargs())
+                self._solver, self._key = solver, key
+            else:
+                self._solver.update(q=g, l=lo, u=up, Px=P_val, Ax=A_val)
+            if x_init is not None or y_init is not None:
+                xi = None if x_init is None else as_float_array(x_init, "x_init", (n,))
+                yi = None if y_init is None else as_float_array(y_init, "y_init", (m,))
+                self._solver.warm_start(x=xi, y=yi)
+            elif not warm_start and not fresh:
+                self._solver.warm_start(x=np.zeros(n), y=np.zeros(m))
+            res = self._solver.solve(raise_error=False)
+        except (ValueError, TypeError):
+            raise  # our own argument checks (e.g. x_init's shape): the caller's bug
+        except Exception:  # inside OSQP: report it, and set up afresh next time
+            self.reset()
+            return _failed(QPStatus.SOLVER_ERROR, n, m, t0)
         info = res.info
         status = _status(info.status_val)
         x = np.array(res.x, dtype=float) if res.x is not None else np.full(n, np.nan)
@@ -266,8 +293,11 @@ class QPSolver:
                         objective=float(info.obj_val), prim_res=float(info.prim_res), dual_res=float(info.dual_res),
                         setup=fresh)
 
-    def _c_pattern(self, C):
-        """Pattern (indptr, indices) of ``C``: its own structure if sparse, else the union of nonzeros seen."""
+    def _c_pattern(self, C, fixed=None):
+        """Pattern of ``C`` and its values: the condenser's fixed pattern if given (compared by identity, no
+        scan), its own structure if sparse, else the union of nonzeros seen so far."""
+        if fixed is not None and C.shape == fixed.shape:
+            return ("fixed", fixed), np.asarray(C)[fixed.rows, fixed.cols]
         if sp.issparse(C):
             Cc = sp.csc_matrix(C)
             Cc.sort_indices()
@@ -283,6 +313,20 @@ class QPSolver:
         cols, rows = np.nonzero(nz.T)  # column-major order = CSC order
         indptr = np.concatenate([[0], np.cumsum(np.bincount(cols, minlength=C.shape[1]))])
         return (indptr, rows, nz), C[rows, cols]
+
+
+def _failed(status, n, m, t0) -> QPResult:
+    return QPResult(np.full(n, np.nan), np.full(m, np.nan), status, 0, time.perf_counter() - t0)
+
+
+def _is_psd(H: np.ndarray) -> bool:
+    """Whether ``H`` is positive semidefinite up to a relative 1e-9 shift (one Cholesky, ~n^3/3 flops)."""
+    shift = 1e-9 * max(1.0, float(np.max(np.abs(np.diag(H)))))
+    try:
+        np.linalg.cholesky(H + shift * np.eye(H.shape[0]))
+    except np.linalg.LinAlgError:
+        return False
+    return True
 
 
 def _upper_pattern(H):
@@ -309,6 +353,8 @@ def _triu_csc(n):
 
 
 def _csc(pattern, values, shape) -> sp.csc_matrix:
+    if isinstance(pattern[0], str) and pattern[0] == "fixed":
+        return sp.csc_matrix((values, pattern[1].indices, pattern[1].indptr), shape=shape)
     if isinstance(pattern[0], str):
         n = pattern[1]
         rows, _ = _triu_csc(n)
@@ -321,7 +367,11 @@ def _same_key(a, b) -> bool:
     if a[0] != b[0] or a[1] != b[1]:
         return False
     for pa, pb in ((a[2], b[2]), (a[3], b[3])):
-        if isinstance(pa[0], str) or isinstance(pb[0], str):
+        fa, fb = isinstance(pa[0], str) and pa[0] == "fixed", isinstance(pb[0], str) and pb[0] == "fixed"
+        if fa or fb:
+            if not (fa and fb) or pa[1] is not pb[1]:
+                return False
+        elif isinstance(pa[0], str) or isinstance(pb[0], str):
             if pa != pb:
                 return False
         elif not (np.array_equal(pa[0], pb[0]) and np.array_equal(pa[1], pb[1])):

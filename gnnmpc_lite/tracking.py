@@ -10,7 +10,7 @@ true end-effector position (without measurement noise) from the reference at the
     e_n = \lVert p^{M-1}(t_n) - p^{M-1,\mathrm{ref}}(t_n) \rVert_2, \qquad n = 0, \dots, T,
 
 over the tracking phase only; step times cover every control step of both phases (the first includes
-the QP solver's set-up). :func:`track_main` is the ``gnnmpc-lite track`` command.
+the QP solver's set-up).
 """
 
 from __future__ import annotations
@@ -26,9 +26,9 @@ from pathlib import Path
 import numpy as np
 
 from .mpc import SQPRTIController
-from .mpc_terms import tracking_ocp
+from .ocp import tracking_ocp
 
-__all__ = ["TRUNK_TUNING", "TrackingResult", "blas_threads", "make_reference", "run_tracking", "track_main",
+__all__ = ["TRUNK_TUNING", "TrackingResult", "blas_threads", "make_reference", "run_tracking",
            "trunk_controller"]
 
 #: Tuning of the trunk controller (N = 20 at 100 Hz), used by :func:`trunk_controller` and ``gnnmpc-lite track``.
@@ -257,10 +257,10 @@ def _loop(plant, controller, padded, S, T, node, plan_every, seed, progress) -> 
 
 def trunk_controller(model, plant, reference, **overrides) -> SQPRTIController:
     r"""The SQP-RTI controller for the trunk with :data:`TRUNK_TUNING` (keyword ``overrides`` replace entries,
-    ``solver=`` a :class:`~gnnmpc_lite.qp.QPSolver`, ``constraint_fn=`` per-step node constraints such as
-    :func:`~gnnmpc_lite.obstacles.obstacle_constraints`).
+    ``solver=`` a :class:`~gnnmpc_lite.qp.QPSolver`, ``constraint_fn=`` per-step node rows such as
+    :func:`~gnnmpc_lite.obstacles.obstacle_rows`, ``cost_fn=`` per-step cost terms).
 
-    The OCP is :func:`~gnnmpc_lite.mpc_terms.tracking_ocp`: position weight ``q_pos`` (1/m^2) on the reference's
+    The OCP is :func:`~gnnmpc_lite.ocp.tracking_ocp`: position weight ``q_pos`` (1/m^2) on the reference's
     tracked nodes, input weight ``r`` and rate penalty ``rate`` (per mm^2 of input and input change). The rate
     penalty is what keeps the loop stable under one step of actuation delay (measured on the 40 mm circle:
     without it the mean error grows to 21 mm, with it 0.6 mm). The input low-pass is off: the model does not
@@ -275,7 +275,7 @@ def trunk_controller(model, plant, reference, **overrides) -> SQPRTIController:
         For the node weight pattern.
     """
     tune = dict(TRUNK_TUNING)
-    unknown = set(overrides) - set(tune) - {"solver", "constraint_fn"}
+    unknown = set(overrides) - set(tune) - {"solver", "constraint_fn", "cost_fn"}
     if unknown:
         raise TypeError(f"trunk_controller() got unexpected keyword argument(s): {', '.join(sorted(unknown))}")
     tune.update(overrides)
@@ -291,7 +291,7 @@ def trunk_controller(model, plant, reference, **overrides) -> SQPRTIController:
     return SQPRTIController(model, ocp, filter_time_constant=tune["filter_time_constant"],
                             reference_shift=tune["reference_shift"], rate_penalty=None if not rate else
                             np.full(plant.nu, float(rate)), solver=solver, dt=plant.dt,
-                            constraint_fn=tune.get("constraint_fn"))
+                            constraint_fn=tune.get("constraint_fn"), cost_fn=tune.get("cost_fn"))
 
 
 def make_reference(shape: str, radius_mm: float, period: float, seconds: float, rest_pose, dt: float,
@@ -304,34 +304,3 @@ def make_reference(shape: str, radius_mm: float, period: float, seconds: float, 
     if make is None:
         raise ValueError(f"`shape` must be 'circle' or 'figure8', got {shape!r}")
     return make(1e-3 * radius_mm, period, rest_pose=rest_pose, seconds=seconds, dt=dt, arc=arc)
-
-
-def track_main(args) -> dict:
-    """``gnnmpc-lite track``: closed-loop GNN-MPC on the MuJoCo trunk; writes ``--plot/--csv/--json``.
-
-    ``args`` has ``shape, radius_mm, period, seconds, model`` and optional ``plot, csv, json`` paths.
-    Returns the :meth:`TrackingResult.summary` dict.
-    """
-    from .io import load_model
-    from .sim.trunk import TrunkSim
-
-    model_path = Path(args.model)
-    if not model_path.is_file():
-        raise SystemExit(f"model file not found: {model_path} (train one with `gnnmpc-lite train`)")
-    model = load_model(model_path)
-    plant = TrunkSim()
-    ref = make_reference(args.shape, args.radius_mm, args.period, args.seconds, plant.rest_state(), plant.dt)
-    ctrl = trunk_controller(model, plant, ref)
-    t0 = time.perf_counter()
-
-    def progress(done, total):
-        end = "\n" if done == total or not sys.stderr.isatty() else "\r"
-        if done == total or sys.stderr.isatty() or done % 500 == 0:
-            sys.stderr.write(f"step {done}/{total} ({time.perf_counter() - t0:.0f} s){end}")
-
-    res = run_tracking(plant, ctrl, ref, args.seconds, progress=progress)
-    for name, write in (("plot", res.plot), ("csv", res.to_csv), ("json", res.to_json)):
-        path = getattr(args, name, None)
-        if path is not None:
-            write(path)
-    return res.summary()

@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ._checks import as_float_array, reject_unknown
+from ._checks import as_float_array
 from .gnn import NX, GNNDynamics, Normalization
 
 __all__ = ["TrainConfig", "History", "fit", "loss_and_grads", "fit_normalization"]
@@ -141,10 +141,9 @@ def loss_and_grads(model: GNNDynamics, x, u, x_next, weight, l2: float = 0.0, ne
     grads : list of ndarray or None
         In the order ``psi.params + phi.params``.
     """
-    g, nm, dt = model.graph, model.norm, model.dt
     s, m = x.shape[:2]
-    out, (psi_acts, phi_acts) = model._forward(x, u)
-    r = model._integrate(x, out) - x_next  # (S, M, 6)
+    dv, acts = model._forward(x, u, keep=True)  # the model's one forward pass (trusted: checked by the caller)
+    r = model.integrate(x, dv) - x_next  # (S, M, 6)
     scale = 1.0 / (s * m)
     weights = model.psi.weights + model.phi.weights
     loss = scale * float(np.einsum("smc,smc,c->", r, r, weight)) + l2 * sum(float(np.vdot(w, w)) for w in weights)
@@ -152,15 +151,7 @@ def loss_and_grads(model: GNNDynamics, x, u, x_next, weight, l2: float = 0.0, ne
         return loss, None
     # p' = p + dt (v + dv), v' = v + dv  =>  dL/d dv = dL/dv' + dt dL/dp'
     d_r = 2.0 * scale * r * weight
-    d_out = (d_r[..., 3:] + dt * d_r[..., :3]) * nm.dv_std
-    phi_grads, d_z = model.phi.backward(phi_acts, d_out)
-    k = model.psi.n_out
-    if g.n_edge:
-        d_msg = d_z[..., g.receivers, NX:NX + k]  # each edge's message feeds only its receiver's sum
-        psi_grads, _ = model.psi.backward(psi_acts, d_msg, need_input=False)
-    else:
-        psi_grads = [np.zeros_like(p) for p in model.psi.params]
-    grads = psi_grads + phi_grads
+    grads = model.backward(acts, d_r[..., 3:] + model.dt * d_r[..., :3])
     for idx, p in enumerate(model.psi.params + model.phi.params):
         if p.ndim == 2:  # the l2 term penalises weight matrices, not biases
             grads[idx] = grads[idx] + 2.0 * l2 * p
@@ -188,7 +179,7 @@ class _Adam:
 
 
 def fit(model: GNNDynamics, x, u, x_next, *, config: TrainConfig | None = None, val=None, weight=None,
-        normalize: bool = True, log=print, **kwargs) -> History:
+        normalize: bool = True, log=print) -> History:
     r"""Train ``model`` in place on one-step samples :math:`(x_s, u_s, x_{s,+})`.
 
     Parameters
@@ -213,7 +204,6 @@ def fit(model: GNNDynamics, x, u, x_next, *, config: TrainConfig | None = None, 
     -------
     History
     """
-    reject_unknown(kwargs, "fit()")
     config = TrainConfig() if config is None else config
     x, u, x_next = _check_data(x, u, x_next, model)
     rng = np.random.default_rng(config.seed)
@@ -248,6 +238,7 @@ def fit(model: GNNDynamics, x, u, x_next, *, config: TrainConfig | None = None, 
             b = order[start:start + config.batch_size]
             loss, grads = loss_and_grads(model, x[b], u[b], x_next[b], weight, config.l2)
             opt.step(grads)
+            model.params_changed()  # the folded networks are rebuilt from the updated weights
             total += loss * b.size
         val_loss = _batched_loss(model, xv, uv, yv, weight)
         hist.epoch.append(epoch)
@@ -275,6 +266,7 @@ def fit(model: GNNDynamics, x, u, x_next, *, config: TrainConfig | None = None, 
                 break
     for p, b in zip(params, best_params):
         p[...] = b
+    model.params_changed()
     return hist
 
 

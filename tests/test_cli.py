@@ -3,7 +3,8 @@
 import numpy as np
 import pytest
 
-from gnnmpc_lite.cli import excitation_signal, main
+from gnnmpc_lite.cli import main
+from gnnmpc_lite.sim.excitation import excitation_signal
 from gnnmpc_lite.data import load_dataset
 
 pytest.importorskip("mujoco", reason="the trunk simulator needs the `sim` extra (mujoco)")

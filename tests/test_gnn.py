@@ -98,10 +98,19 @@ def test_messages_are_summed_over_incoming_edges():
     star = Graph([0, 2, 3], [1, 1, 1], 4)
     model = _model(star)
     x = np.random.default_rng(5).normal(size=(4, 6))
-    en, xn, un = model._features(x[None], np.zeros((1, 2)))
-    agg = model._aggregate(model.psi(en))[0]
-    np.testing.assert_allclose(agg[1], model.psi(en[0]).sum(axis=0), rtol=1e-13)
-    np.testing.assert_array_equal(agg[[0, 2, 3]], 0.0)
+    u = np.zeros(2)
+    # oracle written out: phi(x_1, psi(x_1 - x_0) + psi(x_1 - x_2) + psi(x_1 - x_3), u) on normalised features
+    nm = model.norm
+    msg = sum(model.psi((x[1] - x[j] - nm.e_mean) / nm.e_std) for j in (0, 2, 3))
+    z = np.concatenate([(x[1] - nm.x_mean) / nm.x_std, msg, (u - nm.u_mean) / nm.u_std])
+    dv1 = model.phi(z) * nm.dv_std + nm.dv_mean
+    np.testing.assert_allclose(model.forward(x, u)[1], dv1, rtol=1e-12, atol=1e-14)
+    # duplicating sender 2's state onto sender 3 doubles its message in node 1's sum
+    x_dup = x.copy()
+    x_dup[3] = x[2]
+    msg_dup = model.psi((x[1] - x[0] - nm.e_mean) / nm.e_std) + 2 * model.psi((x[1] - x[2] - nm.e_mean) / nm.e_std)
+    z_dup = np.concatenate([(x[1] - nm.x_mean) / nm.x_std, msg_dup, (u - nm.u_mean) / nm.u_std])
+    np.testing.assert_allclose(model.forward(x_dup, u)[1], model.phi(z_dup) * nm.dv_std + nm.dv_mean, rtol=1e-12)
 
 
 def test_batched_call_equals_calls_one_by_one():

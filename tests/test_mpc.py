@@ -6,11 +6,11 @@ import scipy.linalg as sla
 from scipy.optimize import lsq_linear
 
 from gnnmpc_lite import GNNDynamics, chain
-from gnnmpc_lite.condense import CondensedQP
+from gnnmpc_lite.condensing import CondensedQP
 from gnnmpc_lite.linear import LinearGraphDynamics
-from gnnmpc_lite.mpc import TIMING_KEYS, SQPRTIController
-from gnnmpc_lite.mpc_terms import add_rate_penalty, low_pass, ocp_at, rate_penalty_hessian, tracking_ocp
-from gnnmpc_lite.ocp import OCP, NodeConstraint
+from gnnmpc_lite.condensing import condense
+from gnnmpc_lite.mpc import TIMING_KEYS, SQPRTIController, low_pass, ocp_at
+from gnnmpc_lite.ocp import OCP, NodeConstraint, rate_penalty_hessian, tracking_ocp
 from gnnmpc_lite.qp import QPSettings, QPSolver
 
 
@@ -266,13 +266,15 @@ def test_reference_shift_equals_shifted_reference():
 def test_rate_penalty_adds_the_stated_quadratic():
     rng = np.random.default_rng(4)
     N, nu = 4, 3
-    L = rng.normal(size=(N * nu, N * nu))
-    qp = CondensedQP(H=L @ L.T, g=rng.normal(size=N * nu), C=np.eye(N * nu), l=-np.ones(N * nu), u=np.ones(N * nu),
-                     offset=0.7)
+    model = LinearChain(M=3, nu=nu, seed=4)
+    lin = model.linearize(None, np.zeros((N, nu)))
+    base = OCP(horizon=N, Q=np.stack([np.eye(6)] * 3), R=0.1 * np.eye(nu), x_ref=rng.normal(size=(N + 1, 3, 6)),
+               u_min=-np.ones(nu), u_max=np.ones(nu))
     S = np.diag([1.0, 2.0, 0.5])
     S[0, 1] = S[1, 0] = 0.3
     u_prev = rng.normal(size=nu)
-    out = add_rate_penalty(qp, rate_penalty_hessian(S, N), S, u_prev)
+    x0 = rng.normal(size=(3, 6))
+    qp, out = condense(lin, base, x0), condense(lin, base.replace(rate=S, u_prev=u_prev), x0)
     for _ in range(3):
         z = rng.normal(size=N * nu)
         U = np.vstack([u_prev, z.reshape(N, nu)])
@@ -280,6 +282,8 @@ def test_rate_penalty_adds_the_stated_quadratic():
         assert out.objective(z) == pytest.approx(direct, rel=1e-12)
     with pytest.raises(ValueError, match="rate_penalty"):
         rate_penalty_hessian(-np.eye(nu), N)
+    with pytest.raises(ValueError, match=r"rate_penalty.*shape \(nu, nu\)=\(3, 3\)"):
+        base.replace(rate=np.ones(2))
 
 
 def test_rate_penalty_smooths_the_plan():

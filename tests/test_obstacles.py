@@ -6,15 +6,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from gnnmpc_lite.condense import condense, expand
+from gnnmpc_lite.condensing import condense, expand
 from gnnmpc_lite.graph import chain
 from gnnmpc_lite.linear import LinearGraphDynamics
 from gnnmpc_lite.mpc import SQPRTIController
-from gnnmpc_lite.mpc_terms import tracking_ocp
-from gnnmpc_lite.obstacles import Obstacle, obstacle_constraints, obstacle_distances
+from gnnmpc_lite.ocp import tracking_ocp
+from gnnmpc_lite.obstacles import Obstacle, obstacle_constraints, obstacle_distances, obstacle_rows
 from gnnmpc_lite.ocp import OCP
 from gnnmpc_lite.qp import QPSettings, QPSolver
-from gnnmpc_lite.sparse_qp import sparse_qp
+from gnnmpc_lite.oracles import sparse_qp
 
 SHIPPED = Path(__file__).resolve().parents[1] / "data" / "trunk_gnn.npz"
 
@@ -150,7 +150,7 @@ def test_trunk_circle_through_a_sphere_avoided_by_every_node():
     clearance = {}
     for avoid in (False, True):
         solver = CountingSolver(QPSettings(check_termination=10))
-        fn = (lambda x_hat: obstacle_constraints(x_hat, [ob], margin=0.003)) if avoid else None
+        fn = (lambda x_hat, step: obstacle_rows(x_hat, [ob], margin=0.003)) if avoid else None
         ctrl = trunk_controller(model, plant, ref, solver=solver, constraint_fn=fn)
         res = run_tracking(plant, ctrl, ref, 2.0, settle_seconds=1.5, plan_every=0)
         clearance[avoid] = obstacle_distances(res.x[:, :, :3], ob)[..., 0]  # (T+1, M) true node clearance

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 
-from gnnmpc_lite.condense import CondensedQP
+from gnnmpc_lite.condensing import CondensedQP
 from gnnmpc_lite.qp import QPError, QPSettings, QPSolver, QPStatus
 
 TIGHT = QPSettings(eps_abs=1e-9, eps_rel=1e-9, max_iter=100000, polishing=True)

@@ -5,8 +5,8 @@ import tracemalloc
 import numpy as np
 import pytest
 
-from gnnmpc_lite.condense import condense
-from gnnmpc_lite.dense_condense import dense_condense
+from gnnmpc_lite.condensing import condense
+from gnnmpc_lite.oracles import dense_condense
 from gnnmpc_lite.graph import chain
 from gnnmpc_lite.linear import LinearGraphDynamics
 from gnnmpc_lite.ocp import OCP, NodeConstraint

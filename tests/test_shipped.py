@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 
 import gnnmpc_lite as gl
-from gnnmpc_lite.cli import DEFAULT_EVAL, DEFAULT_MODEL, evaluate_rmse_mm
+from gnnmpc_lite.cli import DEFAULT_EVAL, DEFAULT_MODEL
+from gnnmpc_lite.data import evaluate_rmse_mm
 from gnnmpc_lite.data import load_dataset
 
 README = Path(__file__).resolve().parents[1] / "README.md"

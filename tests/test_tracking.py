@@ -11,7 +11,7 @@ import pytest
 from gnnmpc_lite import chain
 from gnnmpc_lite.linear import LinearGraphDynamics
 from gnnmpc_lite.mpc import SQPRTIController
-from gnnmpc_lite.mpc_terms import tracking_ocp
+from gnnmpc_lite.ocp import tracking_ocp
 from gnnmpc_lite.references import circle
 from gnnmpc_lite.tracking import run_tracking
 
@@ -156,7 +156,7 @@ def test_cli_track_smoke(tmp_path):
 
 
 def test_track_main_names_a_missing_model(tmp_path):
-    from gnnmpc_lite.tracking import track_main
+    from gnnmpc_lite.cli import track_main
 
     args = SimpleNamespace(shape="circle", radius_mm=40.0, period=10.0, seconds=1.0, model=tmp_path / "none.npz",
                            plot=None, csv=None, json=None)

@@ -50,10 +50,13 @@ def test_loss_gradient_matches_finite_differences():
         for idx in np.ndindex(p.shape):
             old = p[idx]
             p[idx] = old + 1e-6
+            model.params_changed()  # weights edited in place: refold
             up = loss_and_grads(model, x, u, y, w, 1e-3, need_grads=False)[0]
             p[idx] = old - 1e-6
+            model.params_changed()
             down = loss_and_grads(model, x, u, y, w, 1e-3, need_grads=False)[0]
             p[idx] = old
+            model.params_changed()
             fd[idx] = (up - down) / 2e-6
         assert np.abs(gr - fd).max() < 1e-6 * max(np.abs(fd).max(), 1e-3)
 

@@ -9,7 +9,9 @@ import numpy as np
 
 from .._checks import as_float_array
 
-__all__ = ["quasi_periodic", "random_walk"]
+__all__ = ["RW_KNOT", "excitation_signal", "quasi_periodic", "random_walk"]
+
+RW_KNOT = 10  # control steps between random-walk knots of `excitation_signal`
 
 
 def _box(u_min, u_max) -> tuple[np.ndarray, np.ndarray]:
@@ -142,3 +144,23 @@ def random_walk(T: int, dt: float, u_min, u_max, seed=None, *, step_std: float =
     w = hi - lo
     folded = np.clip(lo + w - np.abs(np.mod(y - lo, 2 * w) - w), lo, hi)
     return np.where((y >= lo) & (y <= hi), y, folded)  # exact where no wall was hit
+
+
+def excitation_signal(kind: str, dt: float, u_min, u_max):
+    """The signal callable ``(steps, rng) -> (steps, nu)`` of ``gnnmpc_lite.data.collect`` for an excitation kind.
+
+    ``mixed`` draws random walk or quasi-periodic with equal probability per trajectory (from its own seed).
+    The random walk takes a step every ``RW_KNOT`` control steps (std 8 % of the range per knot) and is linearly
+    interpolated in between: a walk with a fresh step every 10 ms excites the fast tendon and disc modes that
+    no controller input contains, and a one-step model spends its capacity on them.
+    """
+    def signal(steps, rng):
+        k = kind if kind != "mixed" else ("random_walk" if rng.random() < 0.5 else "quasi_periodic")
+        if k == "quasi_periodic":
+            return quasi_periodic(steps, dt, u_min, u_max, rng)
+        n_knots = steps // RW_KNOT + 2
+        knots = random_walk(n_knots, dt * RW_KNOT, u_min, u_max, rng, step_std=0.08)
+        t = np.arange(steps) / RW_KNOT
+        return np.stack([np.interp(t, np.arange(n_knots), knots[:, j]) for j in range(knots.shape[1])], axis=1)
+
+    return signal

@@ -9,7 +9,7 @@ The graph is forgotten: :math:`A_k` and :math:`\bar Q_k = \operatorname{blkdiag}
     H = \bar R + \sum_k \Gamma_k^\top \bar Q_k \Gamma_k, \quad
     g = -\bar R u^r + \sum_k \Gamma_k^\top \bar Q_k (w_k - x^r_k),
 
-with the stacking order and constraint-row order of :mod:`gnnmpc_lite.condense`. Memory is
+with the stacking order and constraint-row order of :mod:`gnnmpc_lite.condensing`. Memory is
 :math:`O(M^2)` and flops :math:`O(M^2)` per stage; this is what condensing costs without Theorem 1.
 Nothing here is shared with the local condenser except the result type and the input checks.
 """
@@ -19,13 +19,13 @@ from __future__ import annotations
 import numpy as np
 import scipy.linalg as sla
 
-from .condense import CondensedQP, CondenseStats, check_problem
+from ..condensing import CondensedQP, CondenseStats, check_problem
 
 __all__ = ["dense_condense"]
 
 
 def dense_condense(lin, ocp, x0, *, return_stats: bool = False):
-    r"""Condense with dense full-state matrices (the reference for :func:`~gnnmpc_lite.condense.condense`).
+    r"""Condense with dense full-state matrices (the reference for :func:`~gnnmpc_lite.condensing.condense`).
 
     Parameters
     ----------
@@ -33,7 +33,7 @@ def dense_condense(lin, ocp, x0, *, return_stats: bool = False):
     ocp : OCP
     x0 : array_like, shape (M, nx)
     return_stats : bool
-        Also return a :class:`~gnnmpc_lite.condense.CondenseStats` count of the dense products' flops.
+        Also return a :class:`~gnnmpc_lite.condensing.CondenseStats` count of the dense products' flops.
 
     Returns
     -------

@@ -5,13 +5,13 @@ import pytest
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from gnnmpc_lite.condense import condense, expand
-from gnnmpc_lite.dense_condense import dense_condense
+from gnnmpc_lite.condensing import condense, expand
+from gnnmpc_lite.oracles import dense_condense
 from gnnmpc_lite.graph import Graph, chain
 from gnnmpc_lite.linear import LinearGraphDynamics
 from gnnmpc_lite.ocp import OCP, NodeConstraint
 from gnnmpc_lite.qp import QPSettings, QPSolver
-from gnnmpc_lite.sparse_qp import sparse_qp
+from gnnmpc_lite.oracles import sparse_qp
 
 NX = 6
 
@@ -192,7 +192,7 @@ def test_bad_input_refused_by_name():
         dense_condense(lin, make_ocp(6, 3, 3, seed=16, kind="diagonal positions"), x0)
     with pytest.raises(TypeError, match="`ocp` must be an OCP"):
         condense(lin, "ocp", x0)
-    with pytest.raises(TypeError, match="unexpected keyword argument.*: methd"):
+    with pytest.raises(TypeError, match="unexpected keyword argument.*methd"):
         condense(lin, ocp, x0, methd="sparse")
     with pytest.raises(ValueError, match="`method` must be 'gather' or 'sparse'"):
         condense(lin, ocp, x0, method="dense")

@@ -17,7 +17,7 @@ and the QP is :math:`\min \tfrac12 z^\top H z + g^\top z` subject to :math:`l \l
     C^i_x x^i_k \le d^i_x ,
 
 rows in that order (equalities stage by stage, input bounds stage-major, node constraints ordered as in
-:mod:`gnnmpc_lite.condense`). The cost carries the same factor 1/2 as the condensed QP, so both give the same
+:mod:`gnnmpc_lite.condensing`). The cost carries the same factor 1/2 as the condensed QP, so both give the same
 ``u*`` and the same objective up to the constant.
 """
 
@@ -28,7 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
-from .condense import check_problem
+from ..condensing import check_problem
 
 __all__ = ["SparseQP", "sparse_qp"]
 

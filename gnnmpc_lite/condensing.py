@@ -1,0 +1,528 @@
+r"""Local condensing: the OCP over a graph as one dense QP in the inputs (Theorem 1 of Eberhard et al.).
+
+Stacking order (written once, used everywhere): the decision vector is stage-major,
+
+.. math::
+
+    u = (u_0, u_1, \dots, u_{N-1}) \in \mathbb R^{N n_u}, \qquad E_k u = u_k ,
+
+and :math:`x_0` is given. Every node state is affine in :math:`u`,
+:math:`x^i_k = \Gamma^i_{u,k} u + w^i_k` with the free response :math:`w^i_k = \Gamma^i_{x,k} x_0 + f^i_k`
+(propagated as a vector: :math:`\Gamma^i_{x,k}` is never formed). The proof of Theorem 1 is the per-node
+recursion, in which node ``i`` reads only itself and its in-neighbours at the previous stage:
+
+.. math::
+
+    \Gamma^i_{u,k+1} = A^{ii}_k \Gamma^i_{u,k} + \sum_{e:\, j \to i} A^{ij}_k \Gamma^j_{u,k} + B^i_k E_k, \qquad
+    w^i_{k+1} = A^{ii}_k w^i_k + \sum_{e:\, j \to i} A^{ij}_k w^j_k + c^i_k, \qquad
+    \Gamma^i_{u,0} = 0,\; w^i_0 = x^i_0 .
+
+:math:`\Gamma^i_{u,k}` is nonzero only in its first :math:`k n_u` columns (causality); the condenser works
+on those columns only, which cuts the Hessian flops about threefold. With the cost of :mod:`gnnmpc_lite.ocp`
+(which carries the factor 1/2) the QP is
+
+.. math::
+
+    \min_u \tfrac12 u^\top H u + g^\top u \quad\text{s.t.}\quad l \le C u \le u_{\text{upper}}, \qquad
+    H = \sum_{k,i} \Gamma^{i\top}_{u,k} Q^i_k \Gamma^i_{u,k} + \bar R, \quad
+    g = \sum_{k,i} \Gamma^{i\top}_{u,k} Q^i_k (w^i_k - x^{i,r}_k) - \bar R u^r ,
+
+with :math:`\bar R = \operatorname{blkdiag}(R_0, \dots, R_{N-1})`. The rows of ``C`` are the ``N n_u`` identity
+rows of the input bounds (stage-major), then the node constraints :math:`C^i_x \Gamma^i_{u,k} u \le
+d^i_x - C^i_x w^i_k` ordered by stage ``k = 1..N``, then by their order in ``ocp.state_constraints``, then by
+row; their lower bound is ``-inf``.
+
+Set up once, update per step (as OSQP's ``setup``/``update``): :class:`Condenser` is built from the graph and
+the OCP's structure (weights and their factors, input cost and rate penalty, bounds, the static constraints)
+and owns the neighbour tables, the per-stage node sets, the work buffers and the fixed sparsity pattern of
+``C``; :meth:`Condenser.update` does only the per-step arithmetic for new values of ``lin``, ``x_ref``,
+``x_0``, ``u_{-1}``, the array-form node rows and the least-squares cost rows. :func:`condense` is the one-shot
+wrapper for teaching and tests. With the rate penalty :math:`S` (``OCP.rate``),
+:math:`H \mathrel{+}= D^\top \bar S D` (block-tridiagonal, :func:`~gnnmpc_lite.ocp.rate_penalty_hessian`) and
+:math:`g_0 \mathrel{-}= S u_{-1}`; with cost rows :math:`(L, t)` the stage factor gains the rows
+:math:`[L^i_k w^i_k - t^i_k \mid L^i_k \Gamma^i_{u,k}]`.
+
+Cost: every stage keeps :math:`\Gamma_{u,k}` of all needed nodes, an ``(M, nx, N n_u)`` buffer, so memory
+and flops are :math:`O(M)` at fixed ``N, nx, nu, d``. Nodes whose weight is zero at a stage are skipped, and
+nodes that reach no weighted or constrained node before the horizon ends are not propagated at all.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ._checks import as_float_array
+from .graph import Graph
+from .linear import LinearGraphDynamics
+from .ocp import OCP, rate_penalty_hessian
+from .terms import CostTerms, NodeRows
+
+__all__ = ["CPattern", "CondenseStats", "CondensedQP", "Condenser", "condense", "expand"]
+
+
+@dataclass(frozen=True, eq=False)
+class CPattern:
+    """Fixed CSC sparsity of a condensed ``C`` (built once by :class:`Condenser`; compared by identity).
+
+    ``indptr (n+1,)``, ``indices (nnz,)`` as in CSC; ``rows, cols (nnz,)`` pick the values ``C[rows, cols]``
+    in that order. Input-bound row ``j`` holds column ``j``; a node row of stage ``k`` holds columns
+    ``0 .. k nu - 1`` (causality), explicit zeros included.
+    """
+
+    indptr: np.ndarray
+    indices: np.ndarray
+    rows: np.ndarray
+    cols: np.ndarray
+    shape: tuple
+
+
+@dataclass(frozen=True, eq=False)
+class CondensedQP:
+    r"""The QP :math:`\min \tfrac12 u^\top H u + g^\top u + \text{offset}` s.t. :math:`l \le C u \le u`.
+
+    Parameters
+    ----------
+    H : ndarray, shape (N nu, N nu)
+        Symmetric positive semidefinite Hessian.
+    g : ndarray, shape (N nu,)
+        Linear term.
+    C : ndarray, shape (n_c, N nu)
+        Constraint matrix: ``N nu`` input-bound rows, then node-constraint rows (see the module docstring).
+    l, u : ndarray, shape (n_c,)
+        Bounds (``-inf``/``+inf`` allowed).
+    offset : float
+        Constant of the cost, so that the QP objective equals the OCP cost.
+    C_pattern : CPattern, optional
+        The fixed sparsity of ``C`` (set by :class:`Condenser`), so the QP layer never rescans ``C``.
+    """
+
+    H: np.ndarray
+    g: np.ndarray
+    C: np.ndarray
+    l: np.ndarray
+    u: np.ndarray
+    offset: float = 0.0
+    C_pattern: CPattern | None = None
+
+    @property
+    def n_var(self) -> int:
+        """Number of decision variables ``N nu``."""
+        return self.g.shape[0]
+
+    def objective(self, z) -> float:
+        r""":math:`\tfrac12 z^\top H z + g^\top z + \text{offset}` for ``z`` of shape (N nu,)."""
+        z = as_float_array(z, "z", (self.n_var,))
+        return float(0.5 * z @ self.H @ z + self.g @ z + self.offset)
+
+
+@dataclass
+class CondenseStats:
+    """Flops of every matrix product the condenser performed (an explicit count, not a timing).
+
+    A batched product ``(b, m, k) @ (b, k, n)`` counts ``2 b m k n``; the symmetric rank-k update
+    ``F^T F`` with ``F`` of shape ``(k, n)`` counts ``n (n + 1) k`` (one triangle, as BLAS ``dsyrk`` does);
+    an elementwise scaling counts one flop per entry.
+    """
+
+    flops: int = 0
+    parts: dict = field(default_factory=dict)
+
+    def add(self, part: str, n: int) -> None:
+        self.flops += int(n)
+        self.parts[part] = self.parts.get(part, 0) + int(n)
+
+
+def check_problem(lin, ocp, x0) -> np.ndarray:
+    """Check that ``lin``, ``ocp`` and ``x0`` describe the same problem; return ``x0`` as (M, nx) floats."""
+    if not isinstance(lin, LinearGraphDynamics):
+        raise TypeError(f"`lin` must be a LinearGraphDynamics, got {type(lin).__name__}")
+    if not isinstance(ocp, OCP):
+        raise TypeError(f"`ocp` must be an OCP, got {type(ocp).__name__}")
+    for name in ("horizon", "n_node", "nx", "nu"):
+        a, b = getattr(lin, name), getattr(ocp, name)
+        if a != b:
+            raise ValueError(f"`lin.{name}`={a} and `ocp.{name}`={b} must agree")
+    return as_float_array(x0, "x0", (lin.n_node, lin.nx))
+
+
+class Condenser:
+    r"""Theorem 1, set up once for a graph and an OCP structure; :meth:`update` condenses new values.
+
+    Parameters
+    ----------
+    graph : Graph
+        The graph of every ``LinearGraphDynamics`` passed to :meth:`update`.
+    ocp : OCP
+        The structure: ``Q``, ``R``, ``rate``, ``u_ref``, ``u_min``, ``u_max`` and ``state_constraints`` are
+        fixed here; its ``x_ref``, ``u_prev``, ``node_rows`` and ``cost_terms`` are ignored (they are
+        :meth:`update`'s arguments).
+    method : {"gather", "sparse"}
+        How :math:`A_k \Gamma_{u,k}` is applied: ``"gather"`` (default, measured faster) gathers each node's
+        in-neighbour blocks through the padded neighbour table and does one batched product
+        ``(M, nx, (1+d) nx) @ (M, (1+d) nx, k nu)``; ``"sparse"`` multiplies ``lin.sparse_A(k)`` (CSR) with the
+        stacked ``(M nx, k nu)`` matrix.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from gnnmpc_lite import OCP, LinearGraphDynamics, chain
+    >>> g, N = chain(2), 3
+    >>> lin = LinearGraphDynamics(np.tile(np.eye(6), (N, 2, 1, 1)), np.zeros((N, 2, 6, 6)),
+    ...                           np.ones((N, 2, 6, 1)), np.zeros((N, 2, 6)), g)
+    >>> ocp = OCP(horizon=N, Q=np.tile(np.eye(6), (2, 1, 1)), R=np.eye(1))
+    >>> qp = Condenser(g, ocp).update(lin, np.zeros((N + 1, 2, 6)), np.zeros((2, 6)))
+    >>> qp.H.shape
+    (3, 3)
+    """
+
+    def __init__(self, graph: Graph, ocp: OCP, *, method: str = "gather"):
+        if not isinstance(graph, Graph):
+            raise TypeError(f"`graph` must be a Graph, got {type(graph).__name__}")
+        if not isinstance(ocp, OCP):
+            raise TypeError(f"`ocp` must be an OCP, got {type(ocp).__name__}")
+        if graph.n_node != ocp.n_node:
+            raise ValueError(f"`graph.n_node`={graph.n_node} and `ocp.n_node`={ocp.n_node} must agree")
+        if method not in ("gather", "sparse"):
+            raise ValueError(f"`method` must be 'gather' or 'sparse', got {method!r}")
+        self.graph, self.ocp, self.method = graph, ocp, method
+        N, M, nx, nu = ocp.horizon, ocp.n_node, ocp.nx, ocp.nu
+        self.shape = (N, M, nx, nu)
+        n = N * nu
+        # --- the cost: weight factors and, per stage, the weighted nodes and coordinates
+        S, self._active, self._diagonal = ocp.weight_factors()
+        self._stage_terms = [_stage_factor(S[k], self._active[k], self._diagonal) for k in range(N + 1)]
+        # --- the input part: H0 = R_bar (+ D^T S_bar D), g0 = -R_bar u^r, input-bound rows
+        self._H0 = np.zeros((n, n))
+        for k in range(N):
+            self._H0[k * nu:(k + 1) * nu, k * nu:(k + 1) * nu] = ocp.R[k]
+        self._rate = None if ocp.rate is None else np.array(ocp.rate)
+        if self._rate is not None:
+            self._H0 += rate_penalty_hessian(self._rate, N)
+        Ru = np.einsum("kab,kb->ka", ocp.R, ocp.u_ref)
+        self._g0 = -Ru.ravel()
+        self._offset0 = 0.5 * float(np.sum(Ru * ocp.u_ref))
+        self._bounds = np.tile(ocp.u_min, N), np.tile(ocp.u_max, N)
+        self._static_rows = ocp.constraint_rows()
+        # --- the graph: padded neighbour table [i, in-neighbours...] and its padding
+        nbr, self._edge, mask = graph.neighbour_table()
+        self._d = d = nbr.shape[1]
+        self._table = np.concatenate([np.arange(M)[:, None], np.where(mask, nbr, np.arange(M)[:, None])], axis=1)
+        self._pad = np.nonzero(~mask)
+        # --- buffers: [w_k | Gamma_{u,k}] twice (this stage and the next), the gather/factor work, block rows
+        self._bufs = np.empty(M * nx * (1 + n)), np.empty(M * nx * (1 + n))
+        self._work = np.empty(M * max(1 + d, 2) * nx * (1 + n))
+        self._A_row = np.empty((M, nx, 1 + d, nx))
+        self._layout = None  # (row counts, node-rows nodes, cost flag) the needed-node sets and pattern are for
+
+    # ------------------------------------------------------------------ per-step values
+    def update(self, lin, x_ref, x0, u_prev=None, node_rows=None, cost_terms=None, *,
+               stats: CondenseStats | None = None) -> CondensedQP:
+        r"""Condense the OCP for new values (the recursion and sums of the module docstring).
+
+        Parameters
+        ----------
+        lin : LinearGraphDynamics
+            Stage matrices on this condenser's graph, horizon ``N``.
+        x_ref : array_like, shape (N+1, M, nx)
+            State reference.
+        x0 : array_like, shape (M, nx)
+            Initial state.
+        u_prev : array_like, shape (nu,), optional
+            :math:`u_{-1}` for the rate penalty (default zeros).
+        node_rows : NodeRows, optional
+            Extra node half-space rows (appended after the static constraints at every stage). Keep their
+            number fixed from step to step: the pattern of ``C`` is then built once.
+        cost_terms : CostTerms, optional
+            Extra least-squares node cost rows.
+        stats : CondenseStats, optional
+            Filled with the flops of every product.
+
+        Returns
+        -------
+        CondensedQP
+        """
+        N, M, nx, nu = self.shape
+        if not isinstance(lin, LinearGraphDynamics):
+            raise TypeError(f"`lin` must be a LinearGraphDynamics, got {type(lin).__name__}")
+        if (lin.horizon, lin.n_node, lin.nx, lin.nu) != self.shape:
+            raise ValueError(f"`lin` must have (N, M, nx, nu)={self.shape}, got "
+                             f"{(lin.horizon, lin.n_node, lin.nx, lin.nu)}")
+        if lin.graph is not self.graph and not (np.array_equal(lin.graph.senders, self.graph.senders)
+                                                and np.array_equal(lin.graph.receivers, self.graph.receivers)):
+            raise ValueError("`lin.graph` must be the condenser's graph")
+        x_ref = as_float_array(x_ref, "x_ref", (N + 1, M, nx))
+        x0 = as_float_array(x0, "x0", (M, nx))
+        u_prev = np.zeros(nu) if u_prev is None else as_float_array(u_prev, "u_prev", (nu,))
+        if node_rows is not None:
+            if not isinstance(node_rows, NodeRows):
+                raise TypeError(f"`node_rows` must be a NodeRows or None, got {type(node_rows).__name__}")
+            node_rows.check(N, M, nx)
+        if cost_terms is not None:
+            if not isinstance(cost_terms, CostTerms):
+                raise TypeError(f"`cost_terms` must be a CostTerms or None, got {type(cost_terms).__name__}")
+            cost_terms.check(N, M, nx)
+        return self._update(lin, x_ref, x0, u_prev, node_rows, cost_terms, stats)
+
+    def _update(self, lin, x_ref, x0, u_prev, node_rows, cost_terms, stats) -> CondensedQP:
+        """Trusted :meth:`update` (the controller's path): arguments already have the right types and shapes."""
+        A_self, A_edge, B, c = lin.A_self, lin.A_edge, lin.B, lin.c
+        N, M, nx, nu = self.shape
+        n = N * nu
+        need, pattern, n_c = self._set_layout(node_rows, cost_terms)
+        H, g = self._H0.copy(), self._g0.copy()
+        offset = self._offset0
+        if self._rate is not None:
+            Su = self._rate @ u_prev
+            g[:nu] -= Su
+            offset += 0.5 * float(u_prev @ Su)
+        C = np.zeros((n_c, n))
+        C[np.arange(n), np.arange(n)] = 1.0
+        lo, up = np.full(n_c, -np.inf), np.full(n_c, np.inf)
+        lo[:n], up[:n] = self._bounds
+        d, table, edge, (pad_i, pad_a), A_row = self._d, self._table, self._edge, self._pad, self._A_row
+        work, bufs = self._work, self._bufs
+        # Stage buffer [w_k | Gamma_{u,k}] of shape (M, nx, 1 + k nu): column 0 is the free response, the rest the
+        # live part of Gamma. Two flat buffers are reinterpreted with the stage's width, so G stays contiguous (a
+        # strided view would make the neighbour gather below about twice as slow).
+        G = bufs[0][:M * nx].reshape(M, nx, 1)
+        G[:, :, 0] = x0
+        row0 = n
+        for k in range(N + 1):
+            kn = k * nu
+            live = 1 + kn
+            extra = None if cost_terms is None else (cost_terms.L[k], cost_terms.t[k])
+            offset += _add_stage_cost(self._stage_terms[k], live, G, x_ref[k], extra, H, g, work, stats)
+            for node_r, coef, rhs in self._stage_rows(k, node_rows):
+                # rows C^i_x Gamma^i_{u,k}, produced here and not stored as Gamma
+                r = node_r.size
+                rows = np.einsum("rb,rbc->rc", coef, G[node_r, :, :live])
+                C[row0:row0 + r, :kn] = rows[:, 1:]
+                up[row0:row0 + r] = rhs - rows[:, 0]
+                if stats is not None:
+                    stats.add("constraints", 2 * r * nx * live)
+                row0 += r
+            if k == N:
+                break
+            rows = need[k + 1]
+            if rows is not None and rows.size == 0:
+                continue  # nothing later reads Gamma_{k+1}
+            G_next = bufs[(k + 1) % 2][:M * nx * (live + nu)].reshape(M, nx, live + nu)
+            if self.method == "sparse":
+                A_k = lin.sparse_A(k)
+                G_next[:, :, :live] = (A_k @ G.reshape(M * nx, live)).reshape(M, nx, live)
+                if stats is not None:
+                    stats.add("recursion", 2 * A_k.nnz * live)
+                sel = slice(None)
+            else:
+                sel = slice(None) if rows is None else rows
+                A_row[:, :, 0, :] = A_self[k]  # node i's block row [A^ii, A^ij_1, ..., A^ij_d], zero where padded
+                if d:
+                    A_row[:, :, 1:, :] = A_edge[k][edge].transpose(0, 2, 1, 3)
+                    A_row[pad_i, :, 1 + pad_a, :] = 0.0
+                R = M if rows is None else rows.size
+                stacked = work[:R * (1 + d) * nx * live].reshape(R, 1 + d, nx, live)
+                np.take(G, table[sel], axis=0, out=stacked, mode="clip")  # indices are in range
+                A_r = A_row.reshape(M, nx, (1 + d) * nx)[sel]
+                if rows is None:
+                    np.matmul(A_r, stacked.reshape(R, (1 + d) * nx, live), out=G_next[:, :, :live])
+                else:
+                    G_next[rows, :, :live] = A_r @ stacked.reshape(R, (1 + d) * nx, live)
+                if stats is not None:
+                    stats.add("recursion", 2 * R * nx * (1 + d) * nx * live)
+            G_next[sel, :, 0] += c[k][sel]
+            G_next[sel, :, live:live + nu] = B[k][sel]
+            G = G_next
+        return CondensedQP(H=H, g=g, C=C, l=lo, u=up, offset=float(offset), C_pattern=pattern)
+
+    def _stage_rows(self, k, node_rows):
+        """The constraint rows ``(node, coef, rhs)`` of stage ``k``: the static ones, then the node rows."""
+        static = self._static_rows[k]
+        out = [static] if static[0].size else []
+        if node_rows is not None and k >= 1 and node_rows.n_rows:
+            out.append((node_rows.node[k - 1], node_rows.coef[k - 1], node_rows.rhs[k - 1]))
+        return out
+
+    def _set_layout(self, node_rows, cost_terms):
+        """Needed-node sets and the pattern of ``C`` for this layout of rows; rebuilt only when it changes."""
+        N, M, nx, nu = self.shape
+        nodes = None if node_rows is None else node_rows.node
+        key = self._layout
+        if key is not None and key[0] == (cost_terms is not None) and (
+                (nodes is None and key[1] is None)
+                or (nodes is not None and key[1] is not None and np.array_equal(nodes, key[1]))):
+            return key[2], key[3], key[4]
+        counts = [sum(r[0].size for r in self._stage_rows(k, node_rows)) for k in range(N + 1)]
+        if cost_terms is not None:
+            active = np.ones((N + 1, M), bool)
+        else:
+            active = self._active
+        need = _needed_nodes(self.graph, active, [np.concatenate([r[0] for r in self._stage_rows(k, node_rows)])
+                                                  if counts[k] else np.zeros(0, np.int64) for k in range(N + 1)])
+        pattern = _c_pattern(N, nu, counts)
+        n_c = N * nu + sum(counts)
+        self._layout = (cost_terms is not None, None if nodes is None else nodes.copy(), need, pattern, n_c)
+        return need, pattern, n_c
+
+
+def condense(lin, ocp, x0, *, method: str = "gather", return_stats: bool = False):
+    r"""Condense the graph OCP into :class:`CondensedQP` by the per-node recursion of Theorem 1 (one shot).
+
+    ``Condenser(lin.graph, ocp, method=method).update(lin, ocp.x_ref, x0, ocp.u_prev, ocp.node_rows,
+    ocp.cost_terms)``: the same QP a controller solves for ``ocp``. In a loop, keep a :class:`Condenser`.
+
+    Parameters
+    ----------
+    lin : LinearGraphDynamics
+        Stage matrices with horizon ``N``, ``M`` nodes, ``nx`` states per node and ``nu`` inputs.
+    ocp : OCP
+        Costs and constraints of the same sizes.
+    x0 : array_like, shape (M, nx)
+        Initial state.
+    method : {"gather", "sparse"}
+        See :class:`Condenser`.
+    return_stats : bool
+        Also return a :class:`CondenseStats` flop count.
+
+    Returns
+    -------
+    CondensedQP, or (CondensedQP, CondenseStats)
+    """
+    x0 = check_problem(lin, ocp, x0)
+    stats = CondenseStats() if return_stats else None
+    qp = Condenser(lin.graph, ocp, method=method)._update(lin, ocp.x_ref, x0, ocp.u_prev, ocp.node_rows,
+                                                         ocp.cost_terms, stats)
+    return (qp, stats) if return_stats else qp
+
+
+def _stage_factor(S_k, act, diagonal):
+    r"""Stage ``k``'s weighted nodes and factor rows, set up once: ``(nodes or None, S rows, coordinate slice)``.
+
+    ``None`` for a stage without weights. With diagonal weights only the weighted coordinates are kept
+    (e.g. positions only); ``nodes`` is ``slice(None)`` when every node is weighted.
+    """
+    nodes = np.flatnonzero(act)
+    if nodes.size == 0:
+        return None
+    sel = slice(None) if nodes.size == act.size else nodes
+    Sk = S_k[sel]
+    coords = slice(None)
+    if diagonal:
+        nz = np.flatnonzero(np.any(Sk != 0, axis=0))
+        coords = slice(int(nz[0]), int(nz[-1]) + 1) if np.array_equal(nz, np.arange(nz[0], nz[-1] + 1)) else nz
+        Sk = Sk[:, coords]
+    return sel, np.ascontiguousarray(Sk), coords
+
+
+def _add_stage_cost(term, live, G, ref, extra, H, g, work, stats) -> float:
+    r"""Add stage ``k``'s cost to ``H`` and ``g`` and return its constant, all from one rank-k update.
+
+    With :math:`F^i = S^i_k [w^i_k - x^{i,r}_k \mid \Gamma^i_{u,k}]` and :math:`S^{i\top}_k S^i_k = Q^i_k`
+    (plus the rows :math:`[L^i_k w^i_k - t^i_k \mid L^i_k \Gamma^i_{u,k}]` of ``extra = (L_k, t_k)``),
+    :math:`\sum_i F^{i\top} F^i` holds :math:`2\,\text{const}`, :math:`g` and :math:`H` in its corner, row 0 and
+    trailing block. Only nodes with :math:`Q^i_k \ne 0` are visited.
+    """
+    parts = []
+    used = 0
+    if term is not None:
+        sel, Sk, coords = term
+        Gk = G[sel, :, :live]
+        if Sk.ndim == 2:  # diagonal weights: scale the kept coordinates
+            Gk = Gk[:, coords]
+            F = work[:Gk.size].reshape(Gk.shape)
+            np.multiply(Sk[:, :, None], Gk, out=F)
+            F[:, :, 0] -= Sk * ref[sel][:, coords]
+            if stats is not None:
+                stats.add("weights", F.size)
+        else:
+            F = work[:Sk.shape[0] * Sk.shape[1] * live].reshape(Sk.shape[0], Sk.shape[1], live)
+            np.matmul(Sk, Gk, out=F)
+            F[:, :, 0] -= np.einsum("mab,mb->ma", Sk, ref[sel])
+            if stats is not None:
+                stats.add("weights", 2 * Sk.size * live)
+        used = F.size
+        parts.append(F.reshape(-1, live))
+    if extra is not None:
+        L, t = extra
+        E = work[used:used + L.shape[0] * L.shape[1] * live].reshape(L.shape[0], L.shape[1], live)
+        np.matmul(L, G[:, :, :live], out=E)
+        E[:, :, 0] -= t
+        if stats is not None:
+            stats.add("weights", 2 * L.size * live)
+        used += E.size
+        parts.append(E.reshape(-1, live))
+    if not parts:
+        return 0.0
+    F = parts[0] if len(parts) == 1 else work[:used].reshape(-1, live)  # the parts lie back to back in `work`
+    T = F.T @ F  # NumPy dispatches F^T F to BLAS syrk
+    if stats is not None:
+        stats.add("hessian", live * (live + 1) * F.shape[0])
+    H[:live - 1, :live - 1] += T[1:, 1:]
+    g[:live - 1] += T[1:, 0]
+    return 0.5 * float(T[0, 0])
+
+
+def _needed_nodes(graph, active, row_nodes) -> list:
+    r"""Per stage, the nodes whose :math:`\Gamma^i_{u,k}` is read later (``None`` = all nodes).
+
+    Backwards from ``N``: a node is needed at ``k`` if it is weighted or constrained at ``k``, or if it or
+    one of its out-neighbours is needed at ``k + 1``.
+    """
+    n1, M = active.shape
+    need: list = [None] * n1
+    cur = np.zeros(M, bool)
+    for k in range(n1 - 1, 0, -1):
+        nxt = cur
+        cur = active[k].copy()
+        cur[row_nodes[k]] = True
+        cur |= nxt
+        cur[graph.senders[nxt[graph.receivers]]] = True
+        need[k] = None if cur.all() else np.flatnonzero(cur)
+    return need
+
+
+def _c_pattern(N: int, nu: int, counts) -> CPattern:
+    """CSC pattern of ``C``: bound row ``j`` at column ``j``, then stage-``k`` rows on columns ``< k nu``."""
+    n = N * nu
+    starts = n + np.concatenate([[0], np.cumsum(counts)])  # first row of each stage's node rows
+    rows, cols = [], []
+    for j in range(n):
+        s = j // nu  # column j is read by the rows of stages k >= s + 1
+        col_rows = np.concatenate([[j], np.arange(starts[s + 1], starts[-1])])
+        rows.append(col_rows)
+        cols.append(np.full(col_rows.size, j))
+    rows, cols = np.concatenate(rows).astype(np.int64), np.concatenate(cols).astype(np.int64)
+    indptr = np.concatenate([[0], np.cumsum([r.size for r in np.split(rows, np.flatnonzero(np.diff(cols)) + 1)])])
+    return CPattern(indptr=indptr.astype(np.int64), indices=rows, rows=rows, cols=cols, shape=(int(starts[-1]), n))
+
+
+def expand(lin, x0, U) -> np.ndarray:
+    r"""State trajectory of the linear model under the inputs ``U``:
+    :math:`x^i_{k+1} = A^{ii}_k x^i_k + \sum_{j} A^{ij}_k x^j_k + B^i_k u_k + c^i_k`.
+
+    Parameters
+    ----------
+    lin : LinearGraphDynamics
+    x0 : array_like, shape (M, nx)
+    U : array_like, shape (N, nu) or (N nu,)
+        The inputs, e.g. the condensed QP's solution in the stacking order ``(u_0, ..., u_{N-1})``.
+
+    Returns
+    -------
+    ndarray, shape (N+1, M, nx)
+    """
+    if not isinstance(lin, LinearGraphDynamics):
+        raise TypeError(f"`lin` must be a LinearGraphDynamics, got {type(lin).__name__}")
+    N, M, nx, nu = lin.horizon, lin.n_node, lin.nx, lin.nu
+    x0 = as_float_array(x0, "x0", (M, nx))
+    U = as_float_array(U, "U")
+    if U.shape == (N * nu,):
+        U = U.reshape(N, nu)
+    if U.shape != (N, nu):
+        raise ValueError(f"`U` must have shape (N, nu)=({N}, {nu}) or ({N * nu},), got {U.shape}")
+    X = np.empty((N + 1, M, nx))
+    X[0] = x0
+    for k in range(N):
+        X[k + 1] = lin.step(k, X[k], U[k])
+    return X

@@ -1,0 +1,87 @@
+r"""The GNN's exact linearization: reverse passes through the folded networks (Section III-B of Eberhard et al.).
+
+With :math:`D^i_x = \partial \Delta v^i / \partial x^i`, :math:`D^{ij} = \partial \Delta v^i / \partial x^j` and
+:math:`D^i_u = \partial \Delta v^i / \partial u`, the semi-implicit Euler step gives
+
+.. math::
+
+    A^{ii} = \begin{bmatrix} I & \Delta t I \\ 0 & I \end{bmatrix}
+           + \begin{bmatrix} \Delta t D^i_x \\ D^i_x \end{bmatrix}, \quad
+    A^{ij} = \begin{bmatrix} \Delta t D^{ij} \\ D^{ij} \end{bmatrix}, \quad
+    B^i = \begin{bmatrix} \Delta t D^i_u \\ D^i_u \end{bmatrix}, \quad
+    c^i = F^i(\hat x, \hat u) - A^{ii} \hat x^i - \textstyle\sum_j A^{ij} \hat x^j - B^i \hat u .
+
+Three cotangent rows (one per component of :math:`\Delta v`) pass back through the folded :math:`\phi`
+(raw units, so no normalisation factors appear); the message part of each row is gathered to every incoming
+edge ``j -> i`` and passed back through :math:`\psi`, giving :math:`\partial \Delta v^i / \partial e^{ij}`.
+Since :math:`e^{ij} = x^i - x^j`, node ``i`` collects :math:`+\sum_j` of these and the edge block is the
+negative. The ReLU subgradient is 0 at 0.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .linear import LinearGraphDynamics
+
+__all__ = ["jacobian_blocks"]
+
+NX = 6
+BLOCK_NODES = 1024  # node-stages per block of the reverse passes (cache-sized temporaries)
+
+
+def jacobian_blocks(model, xs, us, acts=None, x_next=None) -> LinearGraphDynamics:
+    r"""``A_self, A_edge, B, c`` of ``model`` (a ``GNNDynamics``) along trusted ``xs (N, M, 6)``, ``us (N, nu)``.
+
+    ``acts``, if given, are the per-stage activations ``([psi layer (N, E, w)], [phi layer (N, M, w)])`` of the
+    forward pass at ``(xs, us)`` and ``x_next (N, M, 6)`` its successor states
+    (:meth:`~gnnmpc_lite.gnn.GNNDynamics.linearize_rollout`); otherwise the forward pass runs here. Stages are
+    independent, so they are processed in blocks of about ``BLOCK_NODES`` nodes.
+    """
+    n, m = xs.shape[:2]
+    e, nu = model.graph.n_edge, model.nu
+    A_self, A_edge = np.empty((n, m, NX, NX)), np.empty((n, e, NX, NX))
+    B, c = np.empty((n, m, NX, nu)), np.empty((n, m, NX))
+    step = max(1, BLOCK_NODES // max(m, 1))
+    for k0 in range(0, n, step):
+        sl = slice(k0, k0 + step)
+        if acts is None:
+            dv, block_acts = model._forward(xs[sl], us[sl], keep=True)
+            nxt = model.integrate(xs[sl], dv)
+        else:
+            block_acts = ([a[sl] for a in acts[0]], [a[sl] for a in acts[1]])
+            nxt = x_next[sl]
+        A_self[sl], A_edge[sl], B[sl], c[sl] = _block(model, xs[sl], us[sl], block_acts, nxt)
+    return LinearGraphDynamics(A_self=A_self, A_edge=A_edge, B=B, c=c, graph=model.graph)
+
+
+def _block(model, xs, us, acts, x_next):
+    """The blocks of stages ``xs (n, M, 6)`` from their activations (module docstring)."""
+    fold, g, dt = model._folded(), model.graph, model.dt
+    n, m = xs.shape[:2]
+    k_msg = fold.psi.n_out
+    psi_acts, phi_acts = acts
+    Jz = fold.phi.jacobian(None, acts=phi_acts)  # d dv / d [x, m, u]: (n, M, 3, 6 + k + nu)
+    D_x = Jz[..., :NX]
+    D_u = Jz[..., NX + k_msg:]
+    if g.n_edge:
+        rows = Jz[:, g.receivers, :, NX:NX + k_msg]  # (n, E, 3, k): d dv_i / d m_i at each edge's receiver
+        D_e = fold.psi.vjp(psi_acts, rows)  # (n, E, 3, 6): d dv_i / d e_ij
+        D_x = D_x + model._aggregate(D_e.reshape(n, -1, 3 * NX)).reshape(n, m, 3, NX)
+    else:
+        D_e = np.zeros((n, 0, 3, NX))
+    eye = np.eye(3)
+    A_self = np.zeros((n, m, NX, NX))
+    A_self[..., :3, :3] = eye
+    A_self[..., :3, 3:] = dt * eye
+    A_self[..., 3:, 3:] = eye
+    A_self[..., :3, :] += dt * D_x
+    A_self[..., 3:, :] += D_x
+    A_edge = np.concatenate([-dt * D_e, -D_e], axis=-2)
+    B = np.concatenate([dt * D_u, D_u], axis=-2)
+    # c = F(x, u) - A_self x - sum_j A_edge x^j - B u, exact at the point
+    pred = np.einsum("nmab,nmb->nma", A_self, xs) + np.einsum("nmab,nb->nma", B, us)
+    if g.n_edge:
+        msg = np.einsum("neab,neb->nea", A_edge, xs[:, g.senders])
+        pred += model._aggregate(msg)
+    return A_self, A_edge, B, x_next - pred

@@ -1,0 +1,12 @@
+"""Test references for the local condenser: independent implementations of the same QP.
+
+* :mod:`.dense` — textbook condensing over the full stacked state (``O(M^2)``), the oracle for ``H, g, C, l, u``;
+* :mod:`.sparse` — the uncondensed sparse QP with states and inputs as variables, the oracle for ``u*``.
+
+Nothing here is on the control path.
+"""
+
+from .dense import dense_condense
+from .sparse import SparseQP, sparse_qp
+
+__all__ = ["SparseQP", "dense_condense", "sparse_qp"]
