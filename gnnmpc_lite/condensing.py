@@ -267,6 +267,10 @@ class Condenser:
 
     def _update(self, lin, x_ref, x0, u_prev, node_rows, cost_terms, stats) -> CondensedQP:
         """Trusted :meth:`update` (the controller's path): arguments already have the right types and shapes."""
+        if lin.time_invariant:  # one stage of matrices: the Toeplitz path
+            from .condensing_toeplitz import toeplitz_update
+
+            return toeplitz_update(self, lin, x_ref, x0, u_prev, node_rows, cost_terms, stats)
         A_self, A_edge, B, c = lin.A_self, lin.A_edge, lin.B, lin.c
         N, M, nx, nu = self.shape
         n = N * nu

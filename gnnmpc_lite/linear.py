@@ -9,6 +9,12 @@ For every stage ``k`` and node ``i``
 so the stacked system matrix :math:`A_k \in \mathbb R^{6M \times 6M}` has the sparsity of the graph plus
 its diagonal. Edge block ``A_edge[k, e]`` is the block of receiver ``i = receivers[e]`` with respect to sender
 ``j = senders[e]``.
+
+Time-invariant form (frozen-sensitivity RTI, :meth:`LinearGraphDynamics.stationary`): one stage of matrices
+:math:`A^{ii}_k = A^{ii}`, :math:`A^{ij}_k = A^{ij}`, :math:`B^i_k = B^i` for every ``k`` while the offsets
+:math:`c^i_k` stay per stage. The stage arrays are then read-only broadcast views of that one stage (no ``N``
+copies in memory), so every reader of ``A_self[k]`` keeps working, and ``time_invariant`` tells the condenser
+that it may take the Toeplitz path (:mod:`gnnmpc_lite.condensing_toeplitz`).
 """
 
 from __future__ import annotations
@@ -40,6 +46,11 @@ class LinearGraphDynamics:
         Affine offsets :math:`c^i_k`.
     graph : Graph
         The graph with ``M`` nodes and ``E`` edges.
+    time_invariant : bool
+        ``A_self``, ``A_edge`` and ``B`` hold one stage, shapes ``(M, nx, nx)``, ``(E, nx, nx)``,
+        ``(M, nx, nu)`` (or with a leading axis of length 1), used at every stage; ``c`` still has ``N``
+        stages. After construction the three are read-only ``(N, ...)`` broadcast views of that stage.
+        Prefer :meth:`stationary`.
     """
 
     A_self: np.ndarray
@@ -47,10 +58,17 @@ class LinearGraphDynamics:
     B: np.ndarray
     c: np.ndarray
     graph: Graph
+    time_invariant: bool = False
 
     def __post_init__(self):
         if not isinstance(self.graph, Graph):
             raise TypeError(f"`graph` must be a Graph, got {type(self.graph).__name__}")
+        if not isinstance(self.time_invariant, (bool, np.bool_)):
+            raise TypeError(f"`time_invariant` must be a bool, got {type(self.time_invariant).__name__}")
+        object.__setattr__(self, "time_invariant", bool(self.time_invariant))
+        if self.time_invariant:
+            self._one_stage()
+            return
         A_self = as_float_array(self.A_self, "A_self")
         if A_self.ndim != 4 or A_self.shape[2] != A_self.shape[3]:
             raise ValueError(f"`A_self` must have shape (N, M, nx, nx), got {A_self.shape}")
@@ -64,6 +82,61 @@ class LinearGraphDynamics:
         c = as_float_array(self.c, "c", (n, m, nx))
         for name, arr in (("A_self", A_self), ("A_edge", A_edge), ("B", B), ("c", c)):
             object.__setattr__(self, name, arr)
+
+    def _one_stage(self) -> None:
+        """Validate the time-invariant form and store its stage arrays as ``(N, ...)`` broadcast views."""
+        c = as_float_array(self.c, "c")
+        m = self.graph.n_node
+        if c.ndim != 3 or c.shape[0] < 1 or c.shape[1] != m:
+            raise ValueError(f"`c` must have shape (N, M, nx) with N >= 1 and M={m}, got {c.shape}")
+        n, _, nx = c.shape
+        stage = {}
+        for name, want in (("A_self", (m, nx, nx)), ("A_edge", (self.graph.n_edge, nx, nx)), ("B", (m, nx, None))):
+            arr = as_float_array(getattr(self, name), name)
+            if arr.ndim == len(want) + 1 and arr.shape[0] == 1:
+                arr = arr[0]
+            if arr.ndim != len(want) or any(w is not None and a != w for a, w in zip(arr.shape, want)):
+                txt = ", ".join("nu" if w is None else str(w) for w in want)
+                raise ValueError(f"`{name}` of the time-invariant form must have shape ({txt}) or (1, {txt}), "
+                                 f"got {arr.shape}")
+            stage[name] = arr
+        for name, arr in stage.items():
+            object.__setattr__(self, name, np.broadcast_to(arr, (n,) + arr.shape))
+        object.__setattr__(self, "c", c)
+
+    @classmethod
+    def stationary(cls, A_self, A_edge, B, c, graph: Graph) -> "LinearGraphDynamics":
+        r"""The time-invariant form: :math:`x^i_{k+1} = A^{ii} x^i_k + \sum_j A^{ij} x^j_k + B^i u_k + c^i_k`.
+
+        Parameters
+        ----------
+        A_self : array_like, shape (M, nx, nx)
+        A_edge : array_like, shape (E, nx, nx)
+        B : array_like, shape (M, nx, nu)
+        c : array_like, shape (N, M, nx)
+            Per-stage offsets (e.g. those that keep a nonlinear nominal rollout exact).
+        graph : Graph
+
+        Returns
+        -------
+        LinearGraphDynamics
+            With ``time_invariant=True``; ``A_self[k]`` is the same array for every ``k``.
+
+        Examples
+        --------
+        >>> import numpy as np
+        >>> from gnnmpc_lite import chain
+        >>> lin = LinearGraphDynamics.stationary(np.tile(np.eye(6), (2, 1, 1)), np.zeros((2, 6, 6)),
+        ...                                      np.ones((2, 6, 1)), np.zeros((5, 2, 6)), chain(2))
+        >>> lin.horizon, lin.A_self.shape, lin.time_invariant
+        (5, (5, 2, 6, 6), True)
+        """
+        return cls(A_self, A_edge, B, c, graph, time_invariant=True)
+
+    def time_varying(self) -> "LinearGraphDynamics":
+        """The same dynamics with ``N`` materialised stages (``time_invariant=False``): the generic form."""
+        return LinearGraphDynamics(np.array(self.A_self), np.array(self.A_edge), np.array(self.B),
+                                   np.array(self.c), self.graph)
 
     @property
     def horizon(self) -> int:
