@@ -431,6 +431,45 @@ class GNNDynamics:
             xs[k + 1] = self.integrate(xs[k], dv)
         return xs, jacobian_blocks(self, xs[:-1], us, acts=stacked, x_next=xs[1:])
 
+    def linearize_frozen(self, xs, us) -> LinearGraphDynamics:
+        r"""Frozen sensitivities: one stage of Jacobians at :math:`(\hat x_0, \hat u_0)`, offsets from the whole nominal.
+
+        The time-invariant model (frozen-sensitivity RTI, :mod:`gnnmpc_lite.condensing_toeplitz`)
+
+        .. math::
+
+            x_{k+1} \approx A x_k + B u_k + c_k, \qquad A, B = \partial F / \partial (x, u)
+            \big|_{(\hat x_0, \hat u_0)}, \qquad c_k = \hat x_{k+1} - A \hat x_k - B \hat u_k ,
+
+        so the prediction at the nominal inputs stays the nonlinear rollout (:math:`\hat x_{k+1}` exactly) and
+        only the sensitivities are frozen. The Jacobians cost one stage of :meth:`linearize` (``1/N``); the
+        offsets one sparse product per stage.
+
+        Parameters
+        ----------
+        xs : array_like, shape (N+1, M, 6)
+            Nominal rollout :math:`\hat x_0, \dots, \hat x_N` (e.g. ``rollout(x0, us)``).
+        us : array_like, shape (N, nu)
+            Nominal inputs.
+
+        Returns
+        -------
+        LinearGraphDynamics
+            Time-invariant form (``time_invariant=True``): ``A_self[0] (M, 6, 6)``, ``A_edge[0] (E, 6, 6)``,
+            ``B[0] (M, 6, nu)`` equal to ``linearize(xs[:1], us[:1])``, and ``c (N, M, 6)``.
+        """
+        xs = as_float_array(xs, "xs", (None, self.graph.n_node, NX))
+        us = as_float_array(us, "us", (xs.shape[0] - 1, self.nu))
+        if us.shape[0] == 0:
+            raise ValueError("`us` must hold at least one stage, got shape (0, nu)")
+        one = jacobian_blocks(self, xs[:1], us[:1])
+        A_self, A_edge, B = one.A_self[0], one.A_edge[0], one.B[0]
+        g = self.graph
+        pred = np.einsum("mab,kmb->kma", A_self, xs[:-1]) + np.einsum("mab,kb->kma", B, us)
+        if g.n_edge:
+            pred += self._aggregate(np.einsum("eab,keb->kea", A_edge, xs[:-1, g.senders]))
+        return LinearGraphDynamics.stationary(A_self, A_edge, B, xs[1:] - pred, g)
+
     def linearize_flops(self, horizon: int) -> int:
         """Flops of :meth:`linearize` for ``horizon`` stages counted from the layer sizes.
 

@@ -89,15 +89,29 @@ class SQPRTIController:
         ``constraint_fn(x_hat (N+1, M, nx), step) -> NodeRows`` or ``None``, every step.
     cost_fn : callable, optional
         ``cost_fn(x_hat (N+1, M, nx), step) -> CostTerms`` or ``None``, every step.
+    sensitivities : {"full", "frozen"}
+        ``"full"`` (default): step 2 linearizes every stage of the nominal. ``"frozen"``: frozen-sensitivity RTI,
+        ``model.linearize_frozen(x_hat, u_hat)`` linearizes once, at :math:`(x(t), \hat u_0)`, and keeps the
+        offsets :math:`c_k = \hat x_{k+1} - A \hat x_k - B \hat u_k` of the nonlinear rollout (so the prediction
+        at the nominal is unchanged); the time-invariant model is condensed by the Toeplitz path
+        (:mod:`~gnnmpc_lite.condensing_toeplitz`). From the first step on the nominal is a real rollout
+        (of zeros), not :math:`\hat x_k = x(t)`. Needs ``model.linearize_frozen``.
     """
 
     def __init__(self, model, ocp: OCP, *, filter_time_constant=None, reference_shift: int = 0, rate_penalty=None,
-                 solver=None, max_failures: int = 3, u_init=None, dt=None, constraint_fn=None, cost_fn=None):
+                 solver=None, max_failures: int = 3, u_init=None, dt=None, constraint_fn=None, cost_fn=None,
+                 sensitivities: str = "full"):
         if not isinstance(ocp, OCP):
             raise TypeError(f"`ocp` must be an OCP, got {type(ocp).__name__}")
         for name in ("rollout", "linearize"):
             if not callable(getattr(model, name, None)):
                 raise TypeError(f"`model` must have a `{name}` method, {type(model).__name__} has none")
+        if sensitivities not in ("full", "frozen"):
+            raise ValueError(f"`sensitivities` must be 'full' or 'frozen', got {sensitivities!r}")
+        if sensitivities == "frozen" and not callable(getattr(model, "linearize_frozen", None)):
+            raise TypeError(f"`sensitivities='frozen'` needs a model with `linearize_frozen`, "
+                            f"{type(model).__name__} has none")
+        self.sensitivities = sensitivities
         if int(getattr(model, "nu", ocp.nu)) != ocp.nu:
             raise ValueError(f"`model.nu`={model.nu} and `ocp.nu`={ocp.nu} must agree")
         self.reference_shift = as_int(reference_shift, "reference_shift", low=0)
@@ -211,7 +225,13 @@ class SQPRTIController:
         """Steps 1-2, in one forward sweep when the model offers ``linearize_rollout``."""
         t0 = time.perf_counter()
         one_pass = getattr(self.model, "linearize_rollout", None)
-        if self.u_plan is not None and one_pass is not None:
+        if self.sensitivities == "frozen":  # a real rollout from the first step on, then one stage of Jacobians
+            N, nu = self._shape
+            u_hat = np.zeros((N, nu)) if self.u_plan is None else np.concatenate([self.u_plan[1:], self.u_plan[-1:]])
+            x_hat = self.model.rollout(x0, u_hat)
+            t1 = time.perf_counter()
+            lin = self.model.linearize_frozen(x_hat, u_hat)
+        elif self.u_plan is not None and one_pass is not None:
             N, nu = self._shape
             u_hat = np.concatenate([self.u_plan[1:], self.u_plan[-1:]], axis=0)
             x_hat, lin = one_pass(x0, u_hat)
