@@ -96,6 +96,9 @@ class CondensedQP:
         Constant of the cost, so that the QP objective equals the OCP cost.
     C_pattern : CPattern, optional
         The fixed sparsity of ``C`` (set by :class:`Condenser`), so the QP layer never rescans ``C``.
+    convex : bool
+        ``True`` when ``H`` is positive semidefinite by construction (the condenser's sums of Gram matrices
+        with the OCP's validated PSD weights), so the QP layer skips its convexity check.
     """
 
     H: np.ndarray
@@ -105,6 +108,7 @@ class CondensedQP:
     u: np.ndarray
     offset: float = 0.0
     C_pattern: CPattern | None = None
+    convex: bool = False
 
     @property
     def n_var(self) -> int:
@@ -334,7 +338,7 @@ class Condenser:
             G_next[sel, :, 0] += c[k][sel]
             G_next[sel, :, live:live + nu] = B[k][sel]
             G = G_next
-        return CondensedQP(H=H, g=g, C=C, l=lo, u=up, offset=float(offset), C_pattern=pattern)
+        return CondensedQP(H=H, g=g, C=C, l=lo, u=up, offset=float(offset), C_pattern=pattern, convex=True)
 
     def _stage_rows(self, k, node_rows):
         """The constraint rows ``(node, coef, rhs)`` of stage ``k``: the static ones, then the node rows."""

@@ -287,18 +287,24 @@ class GNNDynamics:
             return np.zeros(msg.shape[:-2] + (self.graph.n_node, msg.shape[-1]))
         return np.einsum("...mdk,md->...mk", msg[..., edge, :], mask.astype(msg.dtype))
 
-    def _forward(self, x, u, keep: bool = False):
-        """Trusted :meth:`forward`: ``x (..., M, 6)``, ``u (..., nu)`` -> ``dv (..., M, 3)`` [, activations]."""
+    def _forward(self, x, u, keep: bool = False, out=None):
+        """Trusted :meth:`forward`: ``x (..., M, 6)``, ``u (..., nu)`` -> ``dv (..., M, 3)`` [, activations].
+
+        ``out = (psi buffers, phi buffers)`` receives the activations (see ``MLP.forward_cache``)."""
         f = self._folded()
         e = f.diff(x)
         if keep:
-            msg, psi_acts = f.psi.forward_cache(e)
+            msg, psi_acts = f.psi.forward_cache(e, None if out is None else out[0])
         else:
             msg = f.psi.forward(e)
-        z = np.concatenate([x, f.sum(msg), np.broadcast_to(u[..., None, :], x.shape[:-1] + (self.nu,))], axis=-1)
+        k = msg.shape[-1]
+        z = np.empty(x.shape[:-1] + (NX + k + self.nu,))  # phi's input [x, sum of messages, u]
+        z[..., :NX] = x
+        z[..., NX:NX + k] = f.sum(msg)
+        z[..., NX + k:] = u[..., None, :]
         if not keep:
             return f.phi.forward(z)
-        dv, phi_acts = f.phi.forward_cache(z)
+        dv, phi_acts = f.phi.forward_cache(z, None if out is None else out[1])
         return dv, (psi_acts, phi_acts)
 
     def forward(self, x, u, *, keep: bool = False):
@@ -373,8 +379,14 @@ class GNNDynamics:
         xs = np.empty((us.shape[0] + 1,) + x0.shape)
         xs[0] = x0
         for k in range(us.shape[0]):
-            xs[k + 1] = self.integrate(xs[k], self._forward(xs[k], us[k]))
+            self._integrate_into(xs[k], self._forward(xs[k], us[k]), xs[k + 1])
         return xs
+
+    def _integrate_into(self, x, dv, out) -> None:
+        """:meth:`integrate` written into ``out`` (``(M, 6)``), without temporaries."""
+        np.add(x[..., 3:], dv, out=out[..., 3:])
+        np.multiply(out[..., 3:], self.dt, out=out[..., :3])
+        out[..., :3] += x[..., :3]
 
     # ------------------------------------------------------------------ linearization
     def linearize(self, xs, us) -> LinearGraphDynamics:
@@ -421,14 +433,12 @@ class GNNDynamics:
             raise ValueError("`us` must hold at least one stage, got shape (0, nu)")
         xs = np.empty((n + 1,) + x0.shape)
         xs[0] = x0
-        stacked = None
-        for k in range(n):
-            dv, (pa, fa) = self._forward(xs[k], us[k], keep=True)
-            if stacked is None:  # one (N, ...) array per layer, filled stage by stage
-                stacked = ([np.empty((n,) + a.shape) for a in pa], [np.empty((n,) + a.shape) for a in fa])
-            for dst, src in zip(stacked[0] + stacked[1], pa + fa):
-                dst[k] = src
-            xs[k + 1] = self.integrate(xs[k], dv)
+        f, e = self._folded(), self.graph.n_edge
+        widths = lambda net: [net.n_in] + [w.shape[1] for w in net.weights[:-1]]  # noqa: E731
+        stacked = ([np.empty((n, e, w)) for w in widths(f.psi)], [np.empty((n, x0.shape[0], w)) for w in widths(f.phi)])
+        for k in range(n):  # the activations go straight into one (N, ...) array per layer
+            dv, _ = self._forward(xs[k], us[k], keep=True, out=([a[k] for a in stacked[0]], [a[k] for a in stacked[1]]))
+            self._integrate_into(xs[k], dv, xs[k + 1])
         return xs, jacobian_blocks(self, xs[:-1], us, acts=stacked, x_next=xs[1:])
 
     def linearize_flops(self, horizon: int) -> int:

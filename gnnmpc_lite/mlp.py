@@ -28,6 +28,8 @@ __all__ = ["MLP"]
 
 def _matmul(a: np.ndarray, w: np.ndarray) -> np.ndarray:
     """``a (..., n) @ w (n, k)`` as one BLAS call: NumPy would otherwise loop a small gemm per leading index."""
+    if a.ndim == 2:
+        return a @ w
     return (a.reshape(-1, a.shape[-1]) @ w).reshape(a.shape[:-1] + (w.shape[1],))
 
 
@@ -122,12 +124,25 @@ class MLP:
 
     __call__ = forward
 
-    def forward_cache(self, x) -> tuple[np.ndarray, list[np.ndarray]]:
-        """Forward pass that also returns the layer inputs ``[h_0, ..., h_{L-1}]`` needed by the derivatives."""
+    def forward_cache(self, x, out=None) -> tuple[np.ndarray, list[np.ndarray]]:
+        """Forward pass that also returns the layer inputs ``[h_0, ..., h_{L-1}]`` needed by the derivatives.
+
+        ``out``, if given, is a list of preallocated arrays ``[h_0, ..., h_{L-1}]`` (each ``(..., n_l)``) that the
+        layer inputs are written into (e.g. one stage of a rollout's stacked activations); they are returned.
+        """
         h = np.asarray(x, dtype=np.float64)
+        if out is not None:
+            out[0][...] = h
+            h = out[0]
         acts = [h]
-        for w, b in zip(self.weights[:-1], self.biases[:-1]):
-            h = _matmul(h, w)
+        for layer, (w, b) in enumerate(zip(self.weights[:-1], self.biases[:-1])):
+            if out is not None and h.ndim == 2:
+                h = np.matmul(h, w, out=out[layer + 1])
+            else:
+                h = _matmul(h, w)
+                if out is not None:
+                    out[layer + 1][...] = h
+                    h = out[layer + 1]
             h += b
             np.maximum(h, 0.0, out=h)
             acts.append(h)

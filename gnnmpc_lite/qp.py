@@ -215,10 +215,11 @@ class QPSolver:
         self.settings = settings
         self._solver = None
         self._key = None  # (n, m, H pattern, C pattern) the workspace was built for
+        self._A_val = None  # the values of C last given to OSQP
 
     def reset(self) -> None:
         """Forget the OSQP workspace; the next solve sets up from scratch."""
-        self._solver, self._key = None, None
+        self._solver, self._key, self._A_val = None, None, None
 
     def solve(self, qp, *, warm_start: bool = True, x_init=None, y_init=None) -> QPResult:
         """Solve ``qp`` (any object with ``H, g, C, l, u``; ``H`` and ``C`` dense arrays or scipy.sparse).
@@ -258,31 +259,32 @@ class QPSolver:
             H = np.asarray(H, float)
             if np.any(np.abs(H - H.T) > 1e-9 * max(1.0, float(np.abs(H).max()))):
                 raise ValueError("QP `H` must be symmetric (OSQP would read only its upper triangle)")
-            if not _is_psd(H):
+            if not getattr(qp, "convex", False) and not _is_psd(H):  # the condenser's H is PSD by construction
                 return _failed(QPStatus.NON_CONVEX, n, m, t0)
         P_pat, P_val = _upper_pattern(H)
         A_pat, A_val = self._c_pattern(C, getattr(qp, "C_pattern", None))
         key = (n, m, P_pat, A_pat)
         fresh = self._key is None or not _same_key(key, self._key)
+        xi = None if x_init is None else as_float_array(x_init, "x_init", (n,))
+        yi = None if y_init is None else as_float_array(y_init, "y_init", (m,))
         try:
             if fresh:
-                self._solver, self._key = None, None
+                self._solver, self._key, self._A_val = None, None, None
                 solver = osqp.OSQP()
                 solver.setup(P=_csc(P_pat, P_val, (n, n)), q=g, A=_csc(A_pat, A_val, (m, n)), l=lo, u=up,
                              **self.settings.osqp_kwargs())
                 self._solver, self._key = solver, key
+            elif self._A_val is not None and np.array_equal(A_val, self._A_val):
+                self._solver.update(q=g, l=lo, u=up, Px=P_val)  # C unchanged (e.g. only input bounds)
             else:
                 self._solver.update(q=g, l=lo, u=up, Px=P_val, Ax=A_val)
-            if x_init is not None or y_init is not None:
-                xi = None if x_init is None else as_float_array(x_init, "x_init", (n,))
-                yi = None if y_init is None else as_float_array(y_init, "y_init", (m,))
+            self._A_val = A_val
+            if xi is not None or yi is not None:
                 self._solver.warm_start(x=xi, y=yi)
             elif not warm_start and not fresh:
                 self._solver.warm_start(x=np.zeros(n), y=np.zeros(m))
             res = self._solver.solve(raise_error=False)
-        except (ValueError, TypeError):
-            raise  # our own argument checks (e.g. x_init's shape): the caller's bug
-        except Exception:  # inside OSQP: report it, and set up afresh next time
+        except Exception:  # inside OSQP (arguments were checked above): report it, set up afresh next time
             self.reset()
             return _failed(QPStatus.SOLVER_ERROR, n, m, t0)
         info = res.info
