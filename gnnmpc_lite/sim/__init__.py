@@ -1,6 +1,7 @@
 """Simulated plants and input signals.
 
-``TrunkSim`` (MuJoCo) is loaded lazily on first attribute access, so ``import gnnmpc_lite.sim`` and the
+``MujocoPlant`` (any MJCF as a plant), ``TrunkSim`` (the trunk, a configured ``MujocoPlant``), the ASL trunk
+and the trunk family are loaded lazily on first attribute access, so ``import gnnmpc_lite.sim`` and the
 excitation signals work without ``mujoco`` installed.
 """
 
@@ -8,11 +9,12 @@ from .excitation import quasi_periodic, random_walk
 from .mjcf import TrunkParams, trunk_mjcf, trunk_spec
 
 __all__ = [
-    "TrunkParams", "TrunkSim", "TrunkState", "default_nodes", "quasi_periodic", "random_walk", "trunk_mjcf",
-    "trunk_spec",
+    "MujocoPlant", "PlantState", "TrunkParams", "TrunkSim", "TrunkState", "default_nodes", "quasi_periodic",
+    "random_walk", "trunk_mjcf", "trunk_spec",
 ]
 
-_LAZY = {"TrunkSim": "trunk", "TrunkState": "trunk", "default_nodes": "trunk"}
+_LAZY = {"TrunkSim": "trunk", "TrunkState": "trunk", "default_nodes": "trunk", "MujocoPlant": "plant",
+         "PlantState": "plant"}
 
 
 def __getattr__(name):

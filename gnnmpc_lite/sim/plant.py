@@ -1,0 +1,498 @@
+r"""``MujocoPlant``: any MuJoCo model (MJCF path or text, ``MjSpec`` or ``MjModel``) as a plant for GNN-MPC.
+
+State. The *nodes* are named bodies or sites, in the order given. Node ``i`` has the state
+:math:`x^i = [p^i, v^i]`: its world position (a body's frame origin ``xpos`` or a site's ``site_xpos``) and the
+linear velocity of that point,
+
+.. math::
+    v = v_c + \omega \times (p - c),
+
+where :math:`(\omega, v_c)` is MuJoCo's ``cvel`` of the carrying body (spatial velocity at the centre of mass
+:math:`c` of its root subtree, world orientation). ``mj_step`` integrates the state but leaves the derived
+quantities (``xpos``, ``cvel``) at the start of its last substep, so after each control step the kinematics,
+``com`` positions and velocities are refreshed (``mj_kinematics``, ``mj_comPos``, ``mj_comVel``) before reading.
+
+Inputs. ``u`` has ``nu`` entries mapped to MuJoCo's controls by a fixed matrix, ``ctrl = input_map @ u``
+(``(model.nu, nu)``; identity by default), held for ``dt = n_substeps * timestep``. Inputs outside
+``[u_min, u_max]`` are clipped (``strict=True`` refuses them). Optional measurement noise (additive Gaussian)
+and an actuation delay of ``delay_steps`` control steps are part of the plant, as on the hardware.
+
+Graph. Node ``i`` is linked both ways to the nearest node whose body is an ancestor of its own in MuJoCo's
+kinematic tree (two nodes on one body: the earlier one is the ancestor). A chain of bodies gives
+:func:`~gnnmpc_lite.graph.chain`; a branching robot gives a tree.
+"""
+
+from __future__ import annotations
+
+import os
+from collections import deque
+from dataclasses import dataclass
+from pathlib import Path
+
+if "MUJOCO_GL" not in os.environ and not os.environ.get("DISPLAY"):
+    os.environ["MUJOCO_GL"] = "egl"  # headless machine: render through EGL (must be set before importing mujoco)
+
+import mujoco  # noqa: E402
+import numpy as np  # noqa: E402
+
+from .._checks import as_float_array, reject_unknown  # noqa: E402
+from ..graph import Graph, chain  # noqa: E402
+from .render import render_png  # noqa: E402
+
+__all__ = ["MujocoPlant", "PlantState", "load_model"]
+
+_REST_CACHE: dict = {}
+
+
+@dataclass(frozen=True)
+class PlantState:
+    """Everything needed to resume a plant exactly: MuJoCo's integration state and the pending inputs.
+
+    ``physics`` is ``mj_getState(..., mjSTATE_INTEGRATION)``; ``pending`` (delay_steps, nu) the inputs not yet
+    applied, oldest first.
+    """
+
+    physics: np.ndarray
+    pending: np.ndarray
+
+
+def load_model(source) -> mujoco.MjModel:
+    """Compile ``source``: an ``MjModel`` (returned as is), an ``MjSpec``, MJCF text or a path (``.xml``/``.mjb``)."""
+    if isinstance(source, mujoco.MjModel):
+        return source
+    if isinstance(source, mujoco.MjSpec):
+        return source.compile()
+    if isinstance(source, str) and source.lstrip().startswith("<"):
+        return mujoco.MjModel.from_xml_string(source)
+    if isinstance(source, (str, os.PathLike)):
+        path = Path(source)
+        if not path.is_file():
+            raise ValueError(f"`model` must be MJCF text, an MjSpec, an MjModel or an existing file, "
+                             f"got the path {str(path)!r}, which does not exist")
+        if path.suffix == ".mjb":
+            return mujoco.MjModel.from_binary_path(str(path))
+        return mujoco.MjModel.from_xml_path(str(path))
+    raise TypeError(f"`model` must be MJCF text, a path, an MjSpec or an MjModel, got {type(source).__name__}")
+
+
+class MujocoPlant:
+    r"""A MuJoCo model as a plant: ``reset(seed) -> x (M, 6)``, ``step(u (nu,)) -> x (M, 6)`` (module docstring).
+
+    Parameters
+    ----------
+    model : str, path, mujoco.MjSpec or mujoco.MjModel
+        MJCF text, a path to an ``.xml`` or ``.mjb`` file, a spec or a compiled model.
+    nodes : sequence of str
+        Names of the node bodies (or sites), ``M >= 1`` of them; a name is looked up among bodies first.
+    input_map : array_like, shape (model.nu, nu), optional
+        ``ctrl = input_map @ u``; default the identity (``nu = model.nu``).
+    u_min, u_max : float or array_like, shape (nu,), optional
+        Input bounds. Default: read from the actuators' ``ctrlrange`` through ``input_map`` (each input
+        must then drive its actuators alone, one input per map row, and those must be ``ctrllimited``).
+    dt : float, optional
+        Control period, a positive multiple of ``model.opt.timestep`` (default one timestep).
+    noise_std : float or array_like, shape (2,) or (6,)
+        Std of additive Gaussian measurement noise: one figure, ``(pos, vel)`` or per state entry.
+    delay_steps : int
+        Actuation delay: the input passed to ``step`` at control step ``k`` acts during step ``k + d``.
+    seed : int or None
+        Seed of the noise (and perturbation) generator; ``reset(seed=...)`` reseeds it.
+    strict : bool
+        Refuse inputs outside ``[u_min, u_max]`` instead of clipping them.
+    reset_perturbation : float
+        Default ``perturbation`` of ``reset`` (rad of joint angle; 0: every reset starts at rest).
+    base : str, optional
+        Body or site whose position is the robot's base (:attr:`base_position`); default the anchor of the
+        outermost joint above the first node (where the chain starts to move).
+    graph : Graph, optional
+        Override the kinematic-tree graph.
+    rest_time : float
+        Longest settling time of :meth:`rest_state` (s).
+
+    Examples
+    --------
+    >>> xml = '''<mujoco><worldbody><body name="a" pos="0 0 -0.1"><joint type="hinge" axis="0 1 0"
+    ...   pos="0 0 0.1" damping="0.1"/><geom size="0.01" mass="0.1"/></body></worldbody>
+    ...   <actuator><motor joint="0" ctrlrange="-1 1"/></actuator></mujoco>'''
+    >>> plant = MujocoPlant(xml, nodes=["a"], dt=0.01)
+    >>> plant.reset().shape, plant.nu, plant.u_max.tolist()
+    ((1, 6), 1, [1.0])
+    """
+
+    units = ""
+
+    def __init__(self, model, nodes, input_map=None, u_min=None, u_max=None, dt=None, noise_std=0.0,
+                 delay_steps: int = 0, seed=None, *, strict: bool = False, reset_perturbation: float = 0.0,
+                 base: str | None = None, graph: Graph | None = None, rest_time: float = 30.0, **kwargs):
+        reject_unknown(kwargs, type(self).__name__)
+        self._setup(load_model(model), nodes, input_map, u_min, u_max, dt, noise_std, delay_steps, seed,
+                    strict, reset_perturbation, base, graph, rest_time)
+        self.reset()
+
+    # ------------------------------------------------------------------ construction (checked once)
+    def _setup(self, model, nodes, input_map, u_min, u_max, dt, noise_std, delay_steps, seed, strict,
+               reset_perturbation, base, graph, rest_time) -> None:
+        self.model = m = model
+        self.data = mujoco.MjData(m)
+        self._node_body, self._node_site, self.node_names = self._resolve_nodes(nodes)
+        self.n_node = len(self.node_names)
+        S = np.eye(m.nu) if input_map is None else as_float_array(input_map, "input_map")
+        if S.ndim != 2 or S.shape[0] != m.nu or S.shape[1] < 1:
+            raise ValueError(f"`input_map` must have shape (model.nu, nu)=({m.nu}, nu) with nu >= 1, got {S.shape}")
+        self.input_map = S.copy()
+        self.input_map.setflags(write=False)
+        self.nu = int(S.shape[1])
+        self.u_min, self.u_max = self._bounds(u_min, u_max)
+        ts = float(m.opt.timestep)
+        if dt is None:
+            dt = ts
+        dt = float(as_float_array(dt, "dt", ()))
+        k = int(round(dt / ts))
+        if k < 1 or abs(k * ts - dt) > 1e-9 * max(dt, ts):
+            raise ValueError(f"`dt` must be a positive multiple of the MuJoCo timestep {ts:g} s, got {dt:g} s")
+        self.n_substeps, self.dt = k, k * ts
+        if isinstance(delay_steps, bool) or not isinstance(delay_steps, (int, np.integer)) or delay_steps < 0:
+            raise ValueError(f"`delay_steps` must be an int >= 0, got {delay_steps!r}")
+        self.delay_steps = int(delay_steps)
+        std = as_float_array(noise_std, "noise_std")
+        if std.shape not in ((), (2,), (6,)) or np.any(std < 0):
+            raise ValueError(f"`noise_std` must be >= 0 with shape (), (2,) or (6,), got {std.tolist()}")
+        self.noise_std = np.repeat(std, 3) if std.shape == (2,) else np.broadcast_to(std, (6,)).copy()
+        self.strict = bool(strict)
+        self.reset_perturbation = float(as_float_array(reset_perturbation, "reset_perturbation", ()))
+        if self.reset_perturbation < 0:
+            raise ValueError(f"`reset_perturbation` must be >= 0, got {self.reset_perturbation}")
+        self.rest_time = float(as_float_array(rest_time, "rest_time", ()))
+        if graph is None:
+            graph = self._tree_graph()
+        elif not isinstance(graph, Graph) or graph.n_node != self.n_node:
+            raise ValueError(f"`graph` must be a Graph with n_node={self.n_node}, got {graph!r}")
+        self.graph = graph
+        self._base_name = base
+        if base is not None and base not in self._names(mujoco.mjtObj.mjOBJ_BODY) \
+                and base not in self._names(mujoco.mjtObj.mjOBJ_SITE):
+            raise ValueError(f"`base` must name a body or site of the model, got {base!r}")
+        self._settle_bodies = np.array([b for b in range(1, m.nbody)
+                                        if m.body_mocapid[b] < 0 and m.body_weldid[b] != 0], dtype=np.int64)
+        self._rng = np.random.default_rng(seed)
+        self._pending: deque = deque()
+        self._u_applied = np.zeros(self.nu)
+        self._rest = None
+        self._renderer = None
+        self._camera = dict(distance=2.0 * float(m.stat.extent), lookat=tuple(m.stat.center))
+
+    def _names(self, kind) -> list:
+        count = {mujoco.mjtObj.mjOBJ_BODY: self.model.nbody, mujoco.mjtObj.mjOBJ_SITE: self.model.nsite}[kind]
+        return [mujoco.mj_id2name(self.model, kind, i) for i in range(count)]
+
+    def _resolve_nodes(self, nodes):
+        if isinstance(nodes, str) or not hasattr(nodes, "__len__") or len(nodes) == 0:
+            raise ValueError(f"`nodes` must be a non-empty sequence of body or site names, got {nodes!r}")
+        bodies, sites = self._names(mujoco.mjtObj.mjOBJ_BODY), self._names(mujoco.mjtObj.mjOBJ_SITE)
+        body_ids, site_ids = [], []
+        for i, name in enumerate(nodes):
+            if not isinstance(name, str):
+                raise TypeError(f"`nodes[{i}]` must be a body or site name (str), got {type(name).__name__}")
+            if name in bodies:
+                body_ids.append(bodies.index(name)), site_ids.append(-1)
+            elif name in sites:
+                s = sites.index(name)
+                body_ids.append(int(self.model.site_bodyid[s])), site_ids.append(s)
+            else:
+                shown = [b for b in bodies if b][:12]
+                raise ValueError(f"`nodes[{i}]` = {name!r} is not a body or site of the model; bodies are "
+                                 f"{shown}{' ...' if len(bodies) > 13 else ''}")
+        if len(set(nodes)) != len(nodes):
+            raise ValueError(f"`nodes` must not repeat a name, got {list(nodes)}")
+        return np.array(body_ids, np.int64), np.array(site_ids, np.int64), tuple(nodes)
+
+    def _bounds(self, u_min, u_max):
+        m, S = self.model, self.input_map
+        if u_min is None or u_max is None:
+            lo, hi = np.full(self.nu, -np.inf), np.full(self.nu, np.inf)
+            for r in range(m.nu):
+                cols = np.flatnonzero(S[r])
+                if cols.size > 1:
+                    raise ValueError(f"`u_min` and `u_max` must be given: row {r} of `input_map` mixes inputs "
+                                     f"{cols.tolist()}, so the ctrlrange does not bound each input alone")
+                if cols.size == 0:
+                    continue
+                j, g = int(cols[0]), S[r, cols[0]]
+                if not m.actuator_ctrllimited[r]:
+                    name = mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_ACTUATOR, r) or f"#{r}"
+                    raise ValueError(f"`u_min` and `u_max` must be given: actuator {name!r} has no ctrlrange")
+                a, b = np.sort(m.actuator_ctrlrange[r] / g)
+                lo[j], hi[j] = max(lo[j], a), min(hi[j], b)
+            if not np.all(np.isfinite(lo) & np.isfinite(hi)):
+                raise ValueError(f"`u_min` and `u_max` must be given: inputs {np.flatnonzero(~np.isfinite(lo)).tolist()} "
+                                 f"drive no actuator")
+            u_min = lo if u_min is None else u_min
+            u_max = hi if u_max is None else u_max
+        lo = np.broadcast_to(as_float_array(u_min, "u_min"), (self.nu,)).copy() if np.ndim(u_min) == 0 \
+            else as_float_array(u_min, "u_min", (self.nu,)).copy()
+        hi = np.broadcast_to(as_float_array(u_max, "u_max"), (self.nu,)).copy() if np.ndim(u_max) == 0 \
+            else as_float_array(u_max, "u_max", (self.nu,)).copy()
+        if np.any(lo >= hi):
+            bad = int(np.flatnonzero(lo >= hi)[0])
+            raise ValueError(f"`u_min` must be below `u_max`, got u_min[{bad}]={lo[bad]} >= u_max[{bad}]={hi[bad]}")
+        lo.setflags(write=False), hi.setflags(write=False)
+        return lo, hi
+
+    def _tree_graph(self) -> Graph:
+        m, bodies = self.model, self._node_body
+        parent = np.full(self.n_node, -1)
+        for i in range(self.n_node):
+            same = np.flatnonzero(bodies[:i] == bodies[i])
+            if same.size:
+                parent[i] = same[-1]
+                continue
+            b = int(m.body_parentid[bodies[i]])
+            while b > 0 and parent[i] < 0:
+                hits = np.flatnonzero(bodies == b)
+                parent[i] = hits[0] if hits.size else -1
+                b = int(m.body_parentid[b])
+        if self.n_node > 1 and np.array_equal(parent, np.arange(-1, self.n_node - 1)):
+            return chain(self.n_node)
+        child = np.flatnonzero(parent >= 0)
+        pa = parent[child]
+        return Graph(np.concatenate([pa, child]), np.concatenate([child, pa]), self.n_node)
+
+    # ------------------------------------------------------------------ plant interface
+    def reset(self, seed=None, perturbation: float | None = None) -> np.ndarray:
+        r"""Return to the rest pose (zero input, settled) and empty the delay line; return the measured x (M, 6).
+
+        Parameters
+        ----------
+        seed : int, optional
+            Reseeds the noise generator (and the perturbation), so equal seeds give equal trajectories.
+        perturbation : float, optional
+            Default ``reset_perturbation``. If > 0, every ball, hinge and slide joint is moved from rest by
+            i.i.d. :math:`\mathcal N(0, \sigma^2)` per degree of freedom (a rotation vector for ball joints),
+            :math:`\sigma = \text{perturbation} / \sqrt{n_{joint}}`; velocities stay zero.
+        """
+        perturbation = self.reset_perturbation if perturbation is None else float(perturbation)
+        if seed is not None:
+            self._rng = np.random.default_rng(seed)
+        m, d = self.model, self.data
+        qpos = self._rest_qpos()
+        mocap = d.mocap_pos.copy()
+        mujoco.mj_resetData(m, d)
+        d.qpos[:] = qpos
+        d.mocap_pos[:] = mocap  # mocap bodies stay where they were put
+        if perturbation > 0:
+            self._perturb(d.qpos, perturbation)
+        self._pending = deque(np.zeros(self.nu) for _ in range(self.delay_steps))
+        self._u_applied = np.zeros(self.nu)
+        d.ctrl[:] = 0.0
+        mujoco.mj_forward(m, d)
+        return self._measure()
+
+    def _perturb(self, qpos: np.ndarray, perturbation: float) -> None:
+        m = self.model
+        joints = [j for j in range(m.njnt) if m.jnt_type[j] != mujoco.mjtJoint.mjJNT_FREE]
+        if not joints:
+            return
+        rotvec = self._rng.normal(0.0, perturbation / np.sqrt(len(joints)), size=(len(joints), 3))
+        for j, r in zip(joints, rotvec):
+            adr = m.jnt_qposadr[j]
+            if m.jnt_type[j] == mujoco.mjtJoint.mjJNT_BALL:
+                quat = qpos[adr:adr + 4].copy()
+                mujoco.mju_quatIntegrate(quat, r, 1.0)  # quat <- quat * exp(rotvec)
+                qpos[adr:adr + 4] = quat
+            else:
+                qpos[adr] += r[0]
+
+    def step(self, u) -> np.ndarray:
+        r"""Hold ``u`` (after the delay line) for one control period ``dt``; return the measured x (M, 6).
+
+        Parameters
+        ----------
+        u : array_like, shape (nu,)
+            Inputs; ``ctrl = input_map @ u``. Clipped to ``[u_min, u_max]`` unless ``strict``.
+        """
+        u = as_float_array(u, "u", (self.nu,))
+        if self.strict and (np.any(u < self.u_min) or np.any(u > self.u_max)):
+            bad = int(np.flatnonzero((u < self.u_min) | (u > self.u_max))[0])
+            raise ValueError(f"`u[{bad}]` must lie in [{self.u_min[bad]}, {self.u_max[bad]}]"
+                             f"{' ' + self.units if self.units else ''}, got {u[bad]}")
+        u = np.clip(u, self.u_min, self.u_max)
+        if self.delay_steps:
+            self._pending.append(u)
+            u = self._pending.popleft()
+        self._u_applied = u
+        m, d = self.model, self.data
+        d.ctrl[:] = self.input_map @ u
+        mujoco.mj_step(m, d, nstep=self.n_substeps)
+        self._refresh()
+        return self._measure()
+
+    def _refresh(self) -> None:
+        """mj_step leaves the kinematics at the start of its last substep: recompute positions and velocities."""
+        m, d = self.model, self.data
+        mujoco.mj_kinematics(m, d)
+        mujoco.mj_comPos(m, d)
+        mujoco.mj_comVel(m, d)
+
+    # ------------------------------------------------------------------ state read-out
+    def true_state(self, bodies=None) -> np.ndarray:
+        r"""Noise-free :math:`[p, v]` of the nodes (or of the given body ids), shape (M, 6).
+
+        :math:`v = v_c + \omega \times (p - c)` with :math:`(\omega, v_c)` the body's ``cvel`` at the centre
+        of mass ``c`` of its root subtree.
+        """
+        d = self.data
+        if bodies is None:
+            ids, sites = self._node_body, self._node_site
+            pos = d.xpos[ids]
+            if np.any(sites >= 0):
+                pos = np.where((sites >= 0)[:, None], d.site_xpos[np.maximum(sites, 0)], pos)
+        else:
+            ids = np.asarray(bodies)
+            pos = d.xpos[ids]
+        cvel = d.cvel[ids]
+        c = d.subtree_com[self.model.body_rootid[ids]]
+        vel = cvel[:, 3:] + np.cross(cvel[:, :3], pos - c)
+        return np.concatenate([pos, vel], axis=1)
+
+    def _measure(self) -> np.ndarray:
+        x = self.true_state()
+        if np.any(self.noise_std > 0):
+            x = x + self._rng.normal(size=x.shape) * self.noise_std
+        return x
+
+    def rest_state(self) -> np.ndarray:
+        """Noise-free node states (M, 6) in the rest pose (zero input, settled)."""
+        saved = self.get_state()
+        d = self.data
+        d.qpos[:] = self._rest_qpos()
+        d.qvel[:] = 0.0
+        mujoco.mj_forward(self.model, d)
+        x = self.true_state()
+        self.set_state(saved)
+        return x
+
+    def _rest_key(self):
+        """Key of the module-wide rest-pose cache (None: this instance only)."""
+        return None
+
+    def _rest_qpos(self) -> np.ndarray:
+        """Joint positions at rest: zero input held from ``qpos0`` until every ``|qvel| < 1e-8`` (or ``rest_time``)."""
+        key = self._rest_key()
+        cached = _REST_CACHE.get(key) if key is not None else self._rest
+        if cached is None:
+            m, d = self.model, self.data
+            mocap = d.mocap_pos.copy()
+            mujoco.mj_resetData(m, d)
+            d.mocap_pos[:] = mocap
+            d.ctrl[:] = 0.0
+            for _ in range(int(self.rest_time / self.dt)):
+                mujoco.mj_step(m, d, nstep=self.n_substeps)
+                if m.nv == 0 or np.max(np.abs(d.qvel)) < 1e-8:
+                    break
+            cached = d.qpos.copy()
+            if key is not None:
+                _REST_CACHE[key] = cached
+            else:
+                self._rest = cached
+        return cached.copy()
+
+    def settle(self, u=None, max_time: float = 20.0, tol: float = 1e-5) -> np.ndarray:
+        """Hold ``u`` (default zeros) until every moving body's speed is below ``tol`` or ``max_time`` s passed.
+
+        Returns the measured node state (M, 6) at the end; goes through the delay line like ``step``.
+        """
+        u = np.zeros(self.nu) if u is None else u
+        x = self.step(u)
+        for _ in range(int(np.ceil(max_time / self.dt))):
+            if not self._settle_bodies.size or np.max(np.abs(self.true_state(self._settle_bodies)[:, 3:])) < tol:
+                break
+            x = self.step(u)
+        return x
+
+    @property
+    def base_position(self) -> np.ndarray:
+        """World position (3,) of the base: the ``base`` body/site, or the outermost joint's anchor above node 0."""
+        m, d = self.model, self.data
+        if self._base_name is not None:
+            b = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, self._base_name)
+            return (d.xpos[b] if b >= 0 else d.site_xpos[m.site(self._base_name).id]).copy()
+        b, joint = int(self._node_body[0]), -1
+        while b > 0:
+            if m.body_jntnum[b]:
+                joint = int(m.body_jntadr[b])
+            b = int(m.body_parentid[b])
+        return d.xanchor[joint].copy() if joint >= 0 else d.xpos[m.body_rootid[self._node_body[0]]].copy()
+
+    @property
+    def base_orientation(self) -> np.ndarray:
+        r"""Rotation (3, 3) of the base frame: the smallest rotation taking :math:`-e_z` onto the rest axis
+        (base to last node at rest), so the base frame's ``xy`` plane is normal to the hanging robot."""
+        a = np.array([0.0, 0.0, -1.0])
+        axis = self.rest_state()[-1, :3] - self.base_position
+        n = np.linalg.norm(axis)
+        if n == 0:
+            return np.eye(3)
+        b = axis / n
+        v, c = np.cross(a, b), float(a @ b)
+        if c < -1 + 1e-12:  # pointing up: half a turn about x
+            return np.diag([1.0, -1.0, -1.0])
+        K = np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
+        return np.eye(3) + K + K @ K / (1 + c)
+
+    @property
+    def u_applied(self) -> np.ndarray:
+        """The input (nu,) that acted during the last control step (after clipping and delay)."""
+        return self._u_applied.copy()
+
+    @property
+    def time(self) -> float:
+        """Simulated time since ``reset`` (s)."""
+        return float(self.data.time)
+
+    def get_state(self) -> PlantState:
+        """Snapshot of the full simulator state (physics and pending inputs)."""
+        sig = mujoco.mjtState.mjSTATE_INTEGRATION
+        buf = np.empty(mujoco.mj_stateSize(self.model, sig))
+        mujoco.mj_getState(self.model, self.data, buf, sig)
+        pending = np.array(list(self._pending)).reshape(len(self._pending), self.nu)
+        return PlantState(buf, pending)
+
+    def set_state(self, state: PlantState) -> None:
+        """Restore a snapshot from ``get_state``."""
+        if not isinstance(state, PlantState):
+            raise TypeError(f"`state` must be a PlantState, got {type(state).__name__}")
+        sig = mujoco.mjtState.mjSTATE_INTEGRATION
+        mujoco.mj_setState(self.model, self.data, state.physics, sig)
+        self._pending = deque(np.array(u) for u in state.pending)
+        mujoco.mj_forward(self.model, self.data)
+
+    # ------------------------------------------------------------------ rendering
+    def render(self, path=None, width: int = 640, height: int = 480, azimuth: float = 135.0,
+               elevation: float = -15.0, distance: float | None = None, lookat=None) -> np.ndarray:
+        """Render the current scene (headless with ``MUJOCO_GL=egl``), write a PNG to ``path`` unless None.
+
+        The renderer (GL context) is kept for further frames of the same size; ``close()`` frees it.
+
+        Returns
+        -------
+        ndarray of uint8, shape (height, width, 3)
+        """
+        if self._renderer is None or (self._renderer.height, self._renderer.width) != (height, width):
+            self.close()
+            if not (isinstance(width, (int, np.integer)) and isinstance(height, (int, np.integer))
+                    and width > 0 and height > 0):
+                raise ValueError(f"`width` and `height` must be positive ints, got {width!r}, {height!r}")
+            self._renderer = mujoco.Renderer(self.model, height=int(height), width=int(width))
+        return render_png(self.model, self.data, path, width, height, azimuth, elevation,
+                          self._camera["distance"] if distance is None else distance,
+                          lookat=self._camera["lookat"] if lookat is None else lookat, renderer=self._renderer)
+
+    def close(self) -> None:
+        """Free the renderer's GL context, if any."""
+        if getattr(self, "_renderer", None) is not None:
+            self._renderer.close()
+        self._renderer = None
+
+    def __repr__(self) -> str:
+        return (f"{type(self).__name__}(nodes={list(self.node_names)}, nu={self.nu}, dt={self.dt}, "
+                f"delay_steps={self.delay_steps})")
