@@ -85,6 +85,10 @@ class TrunkParams:
     joint_type : str
         ``"ball"`` (3 DOF per disc, as in the ASL model) or ``"universal"``: two hinges about ``x`` and ``y``
         with the same stiffness, damping and armature, no twist; 2 DOF per disc and about twice as fast.
+    segment_ends : tuple of int
+        Uneven segments (the trunk family, :mod:`gnnmpc_lite.sim.family`): segment ``s`` ends at disc count
+        ``segment_ends[s-1]`` (non-decreasing, ``n_segments`` entries, the last = ``n_links``); then
+        ``links_per_segment`` is not used. Default ``()``: ``K`` discs per segment.
     """
 
     n_segments: int = 3
@@ -109,6 +113,7 @@ class TrunkParams:
     gravity: float = 9.81
     integrator: str = "implicitfast"
     joint_type: str = "ball"
+    segment_ends: tuple = ()
 
     def __post_init__(self):
         for f in fields(self):
@@ -138,11 +143,22 @@ class TrunkParams:
                              f"got {self.integrator!r}")
         if self.joint_type not in ("ball", "universal"):
             raise ValueError(f"TrunkParams.joint_type must be 'ball' or 'universal', got {self.joint_type!r}")
+        ends = tuple(self.segment_ends)
+        if ends and (len(ends) != self.n_segments or any(isinstance(e, bool) or not isinstance(e, int) for e in ends)
+                     or ends[0] < 1 or any(b < a for a, b in zip(ends, ends[1:]))):
+            raise ValueError(f"TrunkParams.segment_ends must be {self.n_segments} non-decreasing ints >= 1, "
+                             f"got {self.segment_ends!r}")
+        object.__setattr__(self, "segment_ends", ends)
 
     @property
     def n_links(self) -> int:
-        """Number of discs ``n = n_segments * links_per_segment``."""
-        return self.n_segments * self.links_per_segment
+        """Number of discs ``n = n_segments * links_per_segment`` (or ``segment_ends[-1]``)."""
+        return self.segment_ends[-1] if self.segment_ends else self.n_segments * self.links_per_segment
+
+    @property
+    def ends(self) -> tuple:
+        """Disc count at the end of each segment: ``(K, 2K, ..., S K)`` or ``segment_ends``."""
+        return self.segment_ends or tuple(s * self.links_per_segment for s in range(1, self.n_segments + 1))
 
     @property
     def link_length(self) -> float:
@@ -161,7 +177,7 @@ class TrunkParams:
 
     def tendon_rest_length(self, segment: int) -> float:
         """Straight-pose length ``L0_s = s K ell`` of the tendons of ``segment`` (1-based), in metres."""
-        return segment * self.links_per_segment * self.link_length
+        return self.ends[segment - 1] * self.link_length
 
 
 def _header(p: TrunkParams, n_obstacles: int, obstacle_contact: bool) -> str:
@@ -267,7 +283,7 @@ def trunk_spec(params: TrunkParams | None = None, n_obstacles: int = 0, obstacle
     kp, kv, pre = p.tendon_kp, p.tendon_kv, p.pretension_mm * 1e-3
     width = max(0.02 * R, 2e-4)
     for s in range(1, p.n_segments + 1):
-        last = s * p.links_per_segment
+        last = p.ends[s - 1]
         for side in TENDON_SIDES:
             tendon = spec.add_tendon(name=f"tendon_{s}_{side}", width=width, rgba=[0.9, 0.6, 0.1, 1])
             tendon.wrap_site(f"base_{side}")

@@ -77,6 +77,8 @@ class TrunkSim(MujocoPlant):
     cache : bool
         Load the compiled model from the user cache (:mod:`gnnmpc_lite.sim.cache`), compiling and storing it
         the first time; worth it for long trunks (a 1000-disc compile takes ~50 s, its load well under 1 s).
+    rest_time : float
+        Longest settling time for the rest pose (s); 0 takes the straight pose (an equilibrium at zero input).
 
     Examples
     --------
@@ -90,7 +92,8 @@ class TrunkSim(MujocoPlant):
 
     def __init__(self, nodes=None, params: TrunkParams | None = None, noise_std=0.0, delay_steps: int = 0,
                  payload_scale: float = 1.0, obstacles=0, seed=None, *, strict: bool = False,
-                 obstacle_contact: bool = False, reset_perturbation: float = 0.0, cache: bool = False, **kwargs):
+                 obstacle_contact: bool = False, reset_perturbation: float = 0.0, cache: bool = False, rest_time: float = 30.0,
+                 **kwargs):
         reject_unknown(kwargs, "TrunkSim")
         self.params = p = TrunkParams() if params is None else params
         if not isinstance(p, TrunkParams):
@@ -124,7 +127,7 @@ class TrunkSim(MujocoPlant):
         self.S_map.setflags(write=False)
         self._payload_scale = 1.0
         self._setup(model, tuple(f"disc_{k}" for k in self.node_discs), self.S_map, -p.u_max_mm, p.u_max_mm,
-                    p.dt, noise_std, delay_steps, seed, strict, reset_perturbation, None, None, 30.0)
+                    p.dt, noise_std, delay_steps, seed, strict, reset_perturbation, None, None, rest_time)
         m = self.model
         self._disc_body = np.array([m.body(f"disc_{k}").id for k in range(n)])
         self._settle_bodies = self._disc_body
