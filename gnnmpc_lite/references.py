@@ -14,7 +14,15 @@ with :math:`\omega = 2\pi / T_p`; ``(e_1, e_2)`` is the plane (``"xy"``, ``"xz"`
 :math:`[-W, W] \times [-W/2, W/2]` and passes its centre at :math:`t = 0` (the circle starts at
 :math:`c + R e_1`).
 
-Reachable surface. An inextensible trunk hanging from its base (the origin) cannot move its tip sideways
+Base. The robot hangs from a base point :math:`b` (default the origin, where ``TrunkSim``'s base sits) in a
+base frame :math:`R` (default the world frame): the plane ``"xy"`` means :math:`(R e_x, R e_y)`. Both may be
+given (``base=``, ``orientation=``) or taken from a plant (``plant=``: ``plant.base_position`` and
+``plant.base_orientation`` of :class:`~gnnmpc_lite.sim.plant.MujocoPlant`, whose base frame's ``xy`` plane is
+normal to the hanging robot), so the references are right for a robot mounted anywhere. Every reference
+commutes with rigid motions: moving and turning the rest pose, the base and its frame together moves and
+turns the reference the same way.
+
+Reachable surface. An inextensible trunk hanging from its base cannot move its tip sideways
 at constant height. By default (``arc=True``) the trunk is modelled as one constant-curvature arc of length
 :math:`\ell` (base to rest tip): a sideways tip offset :math:`d` bends it by :math:`\theta` with
 :math:`\ell(1 - \cos\theta)/\theta = d`, and the tip rises by :math:`\ell(1 - \sin\theta/\theta)` along the rest
@@ -173,10 +181,10 @@ def arc_angle(d, ell):
     return th
 
 
-def _assemble(p, v, rest_pose, full_body: bool, arc: bool, dt: float) -> Reference:
+def _assemble(p, v, rest_pose, full_body: bool, arc: bool, dt: float, base=None) -> Reference:
     r"""Place the end-effector path ``p, v (T, 3)`` into a ``(T, M, 6)`` reference around ``rest_pose``.
 
-    With ``arc`` the trunk is taken as a constant-curvature arc from the base (origin) through the rest
+    With ``arc`` the trunk is taken as a constant-curvature arc from the base ``b`` through the rest
     tip: the sideways offset :math:`o_\perp` (normal to the rest axis :math:`a`) bends it by
     :math:`\theta` (:func:`arc_angle`), which moves node ``i`` (arc length :math:`s_i`) sideways by
     :math:`\rho_i o_\perp`, :math:`\rho_i = s_i G(\theta s_i/\ell) / (\ell G(\theta))`, and along the axis by
@@ -187,9 +195,10 @@ def _assemble(p, v, rest_pose, full_body: bool, arc: bool, dt: float) -> Referen
     m, T = x0.shape[0], p.shape[0]
     x = np.broadcast_to(x0, (T, m, 6)).copy()
     x[:, :, 3:] = 0.0
-    s_node = np.linalg.norm(x0[:, :3], axis=1)  # arc length of each node from the base at the origin
+    b = np.zeros(3) if base is None else base
+    s_node = np.linalg.norm(x0[:, :3] - b, axis=1)  # arc length of each node from the base
     ell = s_node[-1]
-    axis = x0[-1, :3] / ell if ell > 0 else np.array([0.0, 0.0, -1.0])
+    axis = (x0[-1, :3] - b) / ell if ell > 0 else np.array([0.0, 0.0, -1.0])
     o = p - x0[-1, :3]
     o_par, v_par = o @ axis, v @ axis
     o_perp, v_perp = o - o_par[:, None] * axis, v - v_par[:, None] * axis
@@ -225,8 +234,9 @@ def _assemble(p, v, rest_pose, full_body: bool, arc: bool, dt: float) -> Referen
     return Reference(x, dt, weights)
 
 
-def circle(radius: float, period: float, center=None, plane: str = "xy", *, rest_pose, seconds: float,
-           dt: float = 0.01, full_body: bool = False, arc: bool = True) -> Reference:
+def circle(radius: float, period: float, center=None, plane: str = "xy", *, rest_pose=None, seconds: float,
+           dt: float | None = None, full_body: bool = False, arc: bool = True, base=None, orientation=None,
+           plant=None) -> Reference:
     r"""End-effector circle :math:`p(t) = c + R(\cos\omega t\, e_1 + \sin\omega t\, e_2)`, :math:`\omega = 2\pi/T_p`.
 
     Velocity :math:`v(t) = R\omega(-\sin\omega t\, e_1 + \cos\omega t\, e_2)`.
@@ -242,30 +252,40 @@ def circle(radius: float, period: float, center=None, plane: str = "xy", *, rest
     plane : {"xy", "xz", "yz"}
         The plane ``(e_1, e_2)``.
     rest_pose : array_like, shape (M, 6)
-        Rest state (e.g. ``TrunkSim().reset()``): the untracked nodes' reference, and node scales.
+        Rest state (e.g. ``TrunkSim().rest_state()``): the untracked nodes' reference, and node scales;
+        default ``plant.rest_state()``.
     seconds : float
         Duration; ``T = round(seconds / dt) + 1`` samples.
     dt : float
-        Sampling period.
+        Sampling period; default ``plant.dt``, else 0.01 s.
     full_body : bool
         Also give every other node its place on the bent trunk (see the module docstring) and weight it.
     arc : bool
         Put the path on the reachable surface of a constant-curvature trunk (default): the end effector's
         height follows the arc through the sideways offset (+3.3 mm at 40 mm for the 0.32 m trunk), since an
         inextensible trunk cannot keep its rest height while bending. ``False``: the path as given.
+    base : array_like, shape (3,), optional
+        Base point ``b`` the trunk hangs from (default ``plant.base_position``, else the origin).
+    orientation : array_like, shape (3, 3), optional
+        Base frame ``R`` (columns: its axes in the world), in which ``plane`` is read (default
+        ``plant.base_orientation``, else the identity).
+    plant : MujocoPlant, optional
+        Source of the defaults of ``rest_pose``, ``dt``, ``base`` and ``orientation``.
 
     Returns
     -------
     Reference
     """
-    e1, e2, c, t, w = _path_setup(radius, period, center, plane, rest_pose, seconds, dt)
+    e1, e2, c, t, w, rest_pose, dt, base = _path_setup(radius, period, center, plane, rest_pose, seconds, dt,
+                                                       base, orientation, plant)
     p = c + radius * (np.cos(w * t)[:, None] * e1 + np.sin(w * t)[:, None] * e2)
     v = radius * w * (-np.sin(w * t)[:, None] * e1 + np.cos(w * t)[:, None] * e2)
-    return _assemble(p, v, rest_pose, full_body, arc, dt)
+    return _assemble(p, v, rest_pose, full_body, arc, dt, base)
 
 
-def figure_eight(half_width: float, period: float, center=None, plane: str = "xy", *, rest_pose, seconds: float,
-                 dt: float = 0.01, full_body: bool = False, arc: bool = True) -> Reference:
+def figure_eight(half_width: float, period: float, center=None, plane: str = "xy", *, rest_pose=None,
+                 seconds: float, dt: float | None = None, full_body: bool = False, arc: bool = True, base=None,
+                 orientation=None, plant=None) -> Reference:
     r"""End-effector figure-eight :math:`p(t) = c + W\sin\omega t\, e_1 + \tfrac W2 \sin 2\omega t\, e_2`.
 
     It spans :math:`2W \times W` (x in ``[-W, W]``, y in ``[-W/2, W/2]`` for the ``"xy"`` plane);
@@ -275,49 +295,73 @@ def figure_eight(half_width: float, period: float, center=None, plane: str = "xy
     ----------
     half_width : float
         ``W`` in metres (the CLI's ``--radius-mm`` / 1000).
-    period, center, plane, rest_pose, seconds, dt, full_body, arc
+    period, center, plane, rest_pose, seconds, dt, full_body, arc, base, orientation, plant
         As in :func:`circle`.
 
     Returns
     -------
     Reference
     """
-    e1, e2, c, t, w = _path_setup(half_width, period, center, plane, rest_pose, seconds, dt)
+    e1, e2, c, t, w, rest_pose, dt, base = _path_setup(half_width, period, center, plane, rest_pose, seconds, dt,
+                                                       base, orientation, plant)
     W = half_width
     p = c + W * np.sin(w * t)[:, None] * e1 + 0.5 * W * np.sin(2 * w * t)[:, None] * e2
     v = W * w * np.cos(w * t)[:, None] * e1 + W * w * np.cos(2 * w * t)[:, None] * e2
-    return _assemble(p, v, rest_pose, full_body, arc, dt)
+    return _assemble(p, v, rest_pose, full_body, arc, dt, base)
 
 
-def _path_setup(size, period, center, plane, rest_pose, seconds, dt):
+def _anchor(rest_pose, dt, base, orientation, plant):
+    """Fill ``rest_pose, dt, base, orientation`` from ``plant`` where not given; check them."""
+    if plant is not None:
+        rest_pose = plant.rest_state() if rest_pose is None else rest_pose
+        dt = plant.dt if dt is None else dt
+        base = getattr(plant, "base_position", None) if base is None else base
+        orientation = getattr(plant, "base_orientation", None) if orientation is None else orientation
+    if rest_pose is None:
+        raise TypeError("`rest_pose` (M, 6) must be given, or a `plant` to take it from")
+    x0 = _check_rest(rest_pose)
+    dt = 0.01 if dt is None else dt
+    b = None if base is None else as_float_array(base, "base", (3,))
+    R = np.eye(3) if orientation is None else as_float_array(orientation, "orientation", (3, 3))
+    if not np.allclose(R.T @ R, np.eye(3), atol=1e-6) or np.linalg.det(R) < 0:
+        raise ValueError(f"`orientation` must be a rotation matrix (R^T R = I, det R = +1), got {R.tolist()}")
+    return x0, dt, b, R
+
+
+def _path_setup(size, period, center, plane, rest_pose, seconds, dt, base, orientation, plant):
     if plane not in _PLANES:
         raise ValueError(f"`plane` must be one of {sorted(_PLANES)}, got {plane!r}")
     if not float(size) > 0 or not float(period) > 0:
         raise ValueError(f"size and `period` must be positive, got {size} and {period}")
-    x0 = _check_rest(rest_pose)
+    x0, dt, b, R = _anchor(rest_pose, dt, base, orientation, plant)
     c = x0[-1, :3] if center is None else as_float_array(center, "center", (3,))
-    a, b = _PLANES[plane]
-    e1, e2 = np.eye(3)[a], np.eye(3)[b]
-    return e1, e2, c, _time(seconds, dt), 2 * np.pi / float(period)
+    a, bb = _PLANES[plane]
+    e1, e2 = R[:, a], R[:, bb]
+    return e1, e2, c, _time(seconds, dt), 2 * np.pi / float(period), x0, dt, b
 
 
-def rest(rest_pose, *, seconds: float, dt: float = 0.01, full_body: bool = False) -> Reference:
+def rest(rest_pose=None, *, seconds: float, dt: float | None = None, full_body: bool = False, base=None,
+         plant=None) -> Reference:
     r"""Hold the rest pose: :math:`x_n = x^{\text{rest}}` with zero velocity for ``round(seconds/dt)+1`` samples.
 
     Parameters
     ----------
     rest_pose : array_like, shape (M, 6)
+        Default ``plant.rest_state()``.
     seconds, dt : float
+        ``dt`` defaults to ``plant.dt``, else 0.01 s.
     full_body : bool
         Weight every node (else only the end effector).
+    base, plant
+        As in :func:`circle`.
 
     Returns
     -------
     Reference
     """
-    x0 = _check_rest(rest_pose)
+    x0, dt, b, _ = _anchor(rest_pose, dt, base, None, plant)
     p = np.broadcast_to(x0[-1, :3], (_time(seconds, dt).size, 3))
-    return _assemble(p, np.zeros_like(p), x0, full_body, True, dt)
+    return _assemble(p, np.zeros_like(p), x0, full_body, True, dt, b)
 
 
 def from_trajectory(xs, dt: float, weights=None) -> Reference:

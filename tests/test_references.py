@@ -143,3 +143,83 @@ def test_reference_does_not_freeze_the_callers_arrays():
     ref = Reference(x, 0.01, w)
     x[0, 0, 0], w[0] = 1.0, 1.0  # still writable, and the reference keeps its own copy
     assert ref.x[0, 0, 0] == 0.0 and ref.weights[0] == 0.0 and not ref.x.flags.writeable
+
+
+# ------------------------------------------------------------------ anchored to the plant's base
+def _rotation(axis, angle):
+    axis = np.asarray(axis, float) / np.linalg.norm(axis)
+    K = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+    return np.eye(3) + np.sin(angle) * K + (1 - np.cos(angle)) * K @ K
+
+
+def _moved(x, R, b):
+    """States ``x (..., 6)`` turned by ``R`` about the origin, then shifted by ``b``."""
+    y = x.copy()
+    y[..., :3] = x[..., :3] @ R.T + b
+    y[..., 3:] = x[..., 3:] @ R.T
+    return y
+
+
+@pytest.mark.parametrize("make", [circle, figure_eight])
+def test_references_move_and_turn_with_the_base(make):
+    R, b = _rotation([0.3, -1.0, 0.5], 1.1), np.array([0.2, -0.1, 0.7])
+    rest_moved = _moved(REST, R, b)
+    for full_body in (False, True):
+        ref = make(0.04, 3.0, rest_pose=REST, seconds=3.0, full_body=full_body)
+        moved = make(0.04, 3.0, rest_pose=rest_moved, seconds=3.0, full_body=full_body, base=b, orientation=R)
+        np.testing.assert_allclose(moved.x, _moved(ref.x, R, b), atol=1e-12)
+        np.testing.assert_array_equal(moved.weights, ref.weights)
+    # ignoring the base would put the moved trunk's arc in the wrong place
+    wrong = make(0.04, 3.0, rest_pose=rest_moved, seconds=3.0, full_body=True, orientation=R)
+    assert np.max(np.abs(wrong.x[:, :, :3] - _moved(make(0.04, 3.0, rest_pose=REST, seconds=3.0, full_body=True).x,
+                                                      R, b)[:, :, :3])) > 1e-3
+    moved_rest = rest(rest_moved, seconds=1.0, full_body=True, base=b)
+    np.testing.assert_allclose(moved_rest.x, np.broadcast_to(np.where(np.arange(6) < 3, rest_moved, 0),
+                                                             moved_rest.x.shape), atol=1e-12)
+
+
+def test_defaults_and_a_plant_supply_the_anchor():
+    ref = circle(0.03, 2.0, rest_pose=REST, seconds=2.0)
+    same = circle(0.03, 2.0, rest_pose=REST, seconds=2.0, dt=0.01, base=np.zeros(3), orientation=np.eye(3))
+    np.testing.assert_array_equal(ref.x, same.x)  # defaults: the origin and the world frame, as before
+
+    class Plant:  # the face references read: rest_state, dt, base_position, base_orientation
+        dt = 0.02
+        base_position = np.array([0.0, 0.0, 0.5])
+        base_orientation = _rotation([0, 0, 1], 0.7)
+
+        def rest_state(self):
+            return _moved(REST, np.eye(3), self.base_position)
+
+    p = Plant()
+    from_plant = figure_eight(0.03, 2.0, seconds=2.0, plant=p, full_body=True)
+    explicit = figure_eight(0.03, 2.0, rest_pose=p.rest_state(), seconds=2.0, dt=0.02, full_body=True,
+                            base=p.base_position, orientation=p.base_orientation)
+    np.testing.assert_array_equal(from_plant.x, explicit.x)
+    assert from_plant.dt == 0.02
+    with pytest.raises(TypeError, match="rest_pose"):
+        circle(0.03, 2.0, seconds=2.0)
+    with pytest.raises(ValueError, match="`orientation` must be a rotation"):
+        circle(0.03, 2.0, rest_pose=REST, seconds=2.0, orientation=2 * np.eye(3))
+    with pytest.raises(ValueError, match=r"`base` must have shape \(3,\)"):
+        circle(0.03, 2.0, rest_pose=REST, seconds=2.0, base=[0, 0])
+
+
+def test_mujoco_plants_anchor_references_at_their_base():
+    pytest.importorskip("mujoco", reason="MuJoCo is needed for the simulated plants")
+    from gnnmpc_lite.sim import TrunkSim
+    from gnnmpc_lite.sim.asl import asl_trunk
+
+    sim = TrunkSim()
+    ours = circle(0.02, 5.0, rest_pose=sim.rest_state(), seconds=5.0, full_body=True)
+    np.testing.assert_allclose(circle(0.02, 5.0, seconds=5.0, full_body=True, plant=sim).x, ours.x, atol=1e-9)
+    asl = asl_trunk()
+    ref = circle(0.02, 5.0, seconds=5.0, full_body=True, plant=asl)
+    # the tip stays on an arc of the rest length that starts at the first joint (0.0213 m below the origin):
+    # its chord from there is 2 ell sin(theta / 2) / theta for the sideways offset d = ell (1 - cos theta) / theta
+    b = asl.base_position
+    ell = np.linalg.norm(asl.rest_state()[-1, :3] - b)
+    tip = ref.x[:, -1, :3] - b
+    th = arc_angle(np.linalg.norm(tip[:, :2], axis=1), ell)
+    np.testing.assert_allclose(np.linalg.norm(tip, axis=1), 2 * ell * np.sin(th / 2) / th, rtol=1e-9)
+    assert b[2] < -0.02
