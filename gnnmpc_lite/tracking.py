@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import contextlib
 import csv
+import dataclasses
 import json
 import sys
 import time
@@ -28,12 +29,16 @@ import numpy as np
 from .mpc import SQPRTIController
 from .mpc_terms import tracking_ocp
 
-__all__ = ["TRUNK_TUNING", "TrackingResult", "blas_threads", "make_reference", "run_tracking", "track_main",
+__all__ = ["TRUNK_TUNING", "TUNING_HALF_RANGE", "TrackingResult", "blas_threads", "make_reference", "run_tracking", "track_main",
            "trunk_controller"]
 
 #: Tuning of the trunk controller (N = 20 at 100 Hz), used by :func:`trunk_controller` and ``gnnmpc-lite track``.
+#: ``r`` and ``rate`` are per mm^2 of an input whose half-range is :data:`TUNING_HALF_RANGE` (TrunkSim's 8 mm);
+#: :func:`trunk_controller` rescales them to each plant's input range.
 TRUNK_TUNING = dict(horizon=20, q_pos=1e4, q_vel=0.0, q_terminal=1.0, r=1e-3, rate=0.3, filter_time_constant=None,
                     reference_shift=0)
+#: Input half-range (u_max - u_min) / 2 for which ``TRUNK_TUNING``'s ``r`` and ``rate`` are stated.
+TUNING_HALF_RANGE = 8.0
 
 
 @dataclass(eq=False)
@@ -279,9 +284,12 @@ def trunk_controller(model, plant, reference, **overrides) -> SQPRTIController:
     if unknown:
         raise TypeError(f"trunk_controller() got unexpected keyword argument(s): {', '.join(sorted(unknown))}")
     tune.update(overrides)
+    unit = (TUNING_HALF_RANGE / (0.5 * (np.asarray(plant.u_max, float) - np.asarray(plant.u_min, float)))) ** 2
     ocp = tracking_ocp(tune["horizon"], reference.n_node, plant.nu, weights=reference.weights, q_pos=tune["q_pos"],
                        q_vel=tune["q_vel"], q_terminal=tune["q_terminal"], r=tune["r"], u_min=plant.u_min,
                        u_max=plant.u_max)
+    if np.any(unit != 1.0):
+        ocp = dataclasses.replace(ocp, R=np.diag(tune["r"] * unit))
     rate = tune["rate"]
     solver = tune.get("solver")
     if solver is None:  # warm-started solves converge in ~10-25 ADMM iterations: test convergence every 10
@@ -290,7 +298,7 @@ def trunk_controller(model, plant, reference, **overrides) -> SQPRTIController:
         solver = QPSolver(QPSettings(check_termination=10))
     return SQPRTIController(model, ocp, filter_time_constant=tune["filter_time_constant"],
                             reference_shift=tune["reference_shift"], rate_penalty=None if not rate else
-                            np.full(plant.nu, float(rate)), solver=solver, dt=plant.dt,
+                            float(rate) * unit * np.ones(plant.nu), solver=solver, dt=plant.dt,
                             constraint_fn=tune.get("constraint_fn"))
 
 

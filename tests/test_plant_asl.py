@@ -99,3 +99,18 @@ def test_plant_descriptions_load_the_plants_they_describe(tmp_path):
             load_plant(tmp_path / "bad.json")
     with pytest.raises(ValueError, match="not found"):
         load_plant(tmp_path / "missing.json")
+
+
+def test_tuning_is_in_units_of_the_plants_input_range():
+    from gnnmpc_lite.io import load_model
+    from gnnmpc_lite.references import circle
+    from gnnmpc_lite.tracking import TRUNK_TUNING, trunk_controller
+
+    model = load_model(Path(__file__).resolve().parents[1] / "data" / "trunk_gnn.npz")
+    r = TRUNK_TUNING["r"]
+    for plant, half in ((TrunkSim(), 8.0), (asl_trunk(), ASL_U_MAX)):
+        ref = circle(0.02, 5.0, seconds=1.0, plant=plant)
+        ctrl = trunk_controller(model, plant, ref)
+        # the same weight per squared fraction of the input range: r (8 / h)^2 per unit^2 of this plant's input
+        want = r * (8.0 / half) ** 2 * np.eye(6)
+        np.testing.assert_allclose(ctrl.ocp.R, np.broadcast_to(want, ctrl.ocp.R.shape), rtol=1e-12)
