@@ -27,7 +27,6 @@ from __future__ import annotations
 import os
 from collections import deque
 from dataclasses import dataclass
-from pathlib import Path
 
 if "MUJOCO_GL" not in os.environ and not os.environ.get("DISPLAY"):
     os.environ["MUJOCO_GL"] = "egl"  # headless machine: render through EGL (must be set before importing mujoco)
@@ -36,7 +35,8 @@ import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
 from .._checks import as_float_array, reject_unknown  # noqa: E402
-from ..graph import Graph, chain  # noqa: E402
+from ..graph import Graph  # noqa: E402
+from .mjmodel import base_anchor, input_bounds, load_model, names, resolve_nodes, tree_graph  # noqa: E402
 from .render import render_png  # noqa: E402
 
 __all__ = ["MujocoPlant", "PlantState", "load_model"]
@@ -54,25 +54,6 @@ class PlantState:
 
     physics: np.ndarray
     pending: np.ndarray
-
-
-def load_model(source) -> mujoco.MjModel:
-    """Compile ``source``: an ``MjModel`` (returned as is), an ``MjSpec``, MJCF text or a path (``.xml``/``.mjb``)."""
-    if isinstance(source, mujoco.MjModel):
-        return source
-    if isinstance(source, mujoco.MjSpec):
-        return source.compile()
-    if isinstance(source, str) and source.lstrip().startswith("<"):
-        return mujoco.MjModel.from_xml_string(source)
-    if isinstance(source, (str, os.PathLike)):
-        path = Path(source)
-        if not path.is_file():
-            raise ValueError(f"`model` must be MJCF text, an MjSpec, an MjModel or an existing file, "
-                             f"got the path {str(path)!r}, which does not exist")
-        if path.suffix == ".mjb":
-            return mujoco.MjModel.from_binary_path(str(path))
-        return mujoco.MjModel.from_xml_path(str(path))
-    raise TypeError(f"`model` must be MJCF text, a path, an MjSpec or an MjModel, got {type(source).__name__}")
 
 
 class MujocoPlant:
@@ -134,7 +115,7 @@ class MujocoPlant:
                reset_perturbation, base, graph, rest_time) -> None:
         self.model = m = model
         self.data = mujoco.MjData(m)
-        self._node_body, self._node_site, self.node_names = self._resolve_nodes(nodes)
+        self._node_body, self._node_site, self.node_names = resolve_nodes(m, nodes)
         self.n_node = len(self.node_names)
         S = np.eye(m.nu) if input_map is None else as_float_array(input_map, "input_map")
         if S.ndim != 2 or S.shape[0] != m.nu or S.shape[1] < 1:
@@ -142,7 +123,7 @@ class MujocoPlant:
         self.input_map = S.copy()
         self.input_map.setflags(write=False)
         self.nu = int(S.shape[1])
-        self.u_min, self.u_max = self._bounds(u_min, u_max)
+        self.u_min, self.u_max = input_bounds(m, self.input_map, u_min, u_max)
         ts = float(m.opt.timestep)
         if dt is None:
             dt = ts
@@ -164,13 +145,13 @@ class MujocoPlant:
             raise ValueError(f"`reset_perturbation` must be >= 0, got {self.reset_perturbation}")
         self.rest_time = float(as_float_array(rest_time, "rest_time", ()))
         if graph is None:
-            graph = self._tree_graph()
+            graph = tree_graph(m, self._node_body)
         elif not isinstance(graph, Graph) or graph.n_node != self.n_node:
             raise ValueError(f"`graph` must be a Graph with n_node={self.n_node}, got {graph!r}")
         self.graph = graph
         self._base_name = base
-        if base is not None and base not in self._names(mujoco.mjtObj.mjOBJ_BODY) \
-                and base not in self._names(mujoco.mjtObj.mjOBJ_SITE):
+        if base is not None and base not in names(m, mujoco.mjtObj.mjOBJ_BODY) \
+                and base not in names(m, mujoco.mjtObj.mjOBJ_SITE):
             raise ValueError(f"`base` must name a body or site of the model, got {base!r}")
         self._settle_bodies = np.array([b for b in range(1, m.nbody)
                                         if m.body_mocapid[b] < 0 and m.body_weldid[b] != 0], dtype=np.int64)
@@ -180,82 +161,6 @@ class MujocoPlant:
         self._rest = None
         self._renderer = None
         self._camera = dict(distance=2.0 * float(m.stat.extent), lookat=tuple(m.stat.center))
-
-    def _names(self, kind) -> list:
-        count = {mujoco.mjtObj.mjOBJ_BODY: self.model.nbody, mujoco.mjtObj.mjOBJ_SITE: self.model.nsite}[kind]
-        return [mujoco.mj_id2name(self.model, kind, i) for i in range(count)]
-
-    def _resolve_nodes(self, nodes):
-        if isinstance(nodes, str) or not hasattr(nodes, "__len__") or len(nodes) == 0:
-            raise ValueError(f"`nodes` must be a non-empty sequence of body or site names, got {nodes!r}")
-        bodies, sites = self._names(mujoco.mjtObj.mjOBJ_BODY), self._names(mujoco.mjtObj.mjOBJ_SITE)
-        body_ids, site_ids = [], []
-        for i, name in enumerate(nodes):
-            if not isinstance(name, str):
-                raise TypeError(f"`nodes[{i}]` must be a body or site name (str), got {type(name).__name__}")
-            if name in bodies:
-                body_ids.append(bodies.index(name)), site_ids.append(-1)
-            elif name in sites:
-                s = sites.index(name)
-                body_ids.append(int(self.model.site_bodyid[s])), site_ids.append(s)
-            else:
-                shown = [b for b in bodies if b][:12]
-                raise ValueError(f"`nodes[{i}]` = {name!r} is not a body or site of the model; bodies are "
-                                 f"{shown}{' ...' if len(bodies) > 13 else ''}")
-        if len(set(nodes)) != len(nodes):
-            raise ValueError(f"`nodes` must not repeat a name, got {list(nodes)}")
-        return np.array(body_ids, np.int64), np.array(site_ids, np.int64), tuple(nodes)
-
-    def _bounds(self, u_min, u_max):
-        m, S = self.model, self.input_map
-        if u_min is None or u_max is None:
-            lo, hi = np.full(self.nu, -np.inf), np.full(self.nu, np.inf)
-            for r in range(m.nu):
-                cols = np.flatnonzero(S[r])
-                if cols.size > 1:
-                    raise ValueError(f"`u_min` and `u_max` must be given: row {r} of `input_map` mixes inputs "
-                                     f"{cols.tolist()}, so the ctrlrange does not bound each input alone")
-                if cols.size == 0:
-                    continue
-                j, g = int(cols[0]), S[r, cols[0]]
-                if not m.actuator_ctrllimited[r]:
-                    name = mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_ACTUATOR, r) or f"#{r}"
-                    raise ValueError(f"`u_min` and `u_max` must be given: actuator {name!r} has no ctrlrange")
-                a, b = np.sort(m.actuator_ctrlrange[r] / g)
-                lo[j], hi[j] = max(lo[j], a), min(hi[j], b)
-            if not np.all(np.isfinite(lo) & np.isfinite(hi)):
-                raise ValueError(f"`u_min` and `u_max` must be given: inputs {np.flatnonzero(~np.isfinite(lo)).tolist()} "
-                                 f"drive no actuator")
-            u_min = lo if u_min is None else u_min
-            u_max = hi if u_max is None else u_max
-        lo = np.broadcast_to(as_float_array(u_min, "u_min"), (self.nu,)).copy() if np.ndim(u_min) == 0 \
-            else as_float_array(u_min, "u_min", (self.nu,)).copy()
-        hi = np.broadcast_to(as_float_array(u_max, "u_max"), (self.nu,)).copy() if np.ndim(u_max) == 0 \
-            else as_float_array(u_max, "u_max", (self.nu,)).copy()
-        if np.any(lo >= hi):
-            bad = int(np.flatnonzero(lo >= hi)[0])
-            raise ValueError(f"`u_min` must be below `u_max`, got u_min[{bad}]={lo[bad]} >= u_max[{bad}]={hi[bad]}")
-        lo.setflags(write=False), hi.setflags(write=False)
-        return lo, hi
-
-    def _tree_graph(self) -> Graph:
-        m, bodies = self.model, self._node_body
-        parent = np.full(self.n_node, -1)
-        for i in range(self.n_node):
-            same = np.flatnonzero(bodies[:i] == bodies[i])
-            if same.size:
-                parent[i] = same[-1]
-                continue
-            b = int(m.body_parentid[bodies[i]])
-            while b > 0 and parent[i] < 0:
-                hits = np.flatnonzero(bodies == b)
-                parent[i] = hits[0] if hits.size else -1
-                b = int(m.body_parentid[b])
-        if self.n_node > 1 and np.array_equal(parent, np.arange(-1, self.n_node - 1)):
-            return chain(self.n_node)
-        child = np.flatnonzero(parent >= 0)
-        pa = parent[child]
-        return Graph(np.concatenate([pa, child]), np.concatenate([child, pa]), self.n_node)
 
     # ------------------------------------------------------------------ plant interface
     def reset(self, seed=None, perturbation: float | None = None) -> np.ndarray:
@@ -412,16 +317,7 @@ class MujocoPlant:
     @property
     def base_position(self) -> np.ndarray:
         """World position (3,) of the base: the ``base`` body/site, or the outermost joint's anchor above node 0."""
-        m, d = self.model, self.data
-        if self._base_name is not None:
-            b = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, self._base_name)
-            return (d.xpos[b] if b >= 0 else d.site_xpos[m.site(self._base_name).id]).copy()
-        b, joint = int(self._node_body[0]), -1
-        while b > 0:
-            if m.body_jntnum[b]:
-                joint = int(m.body_jntadr[b])
-            b = int(m.body_parentid[b])
-        return d.xanchor[joint].copy() if joint >= 0 else d.xpos[m.body_rootid[self._node_body[0]]].copy()
+        return base_anchor(self.model, self.data, self._node_body, self._base_name)
 
     @property
     def base_orientation(self) -> np.ndarray:
