@@ -9,12 +9,13 @@ from .excitation import quasi_periodic, random_walk
 from .mjcf import TrunkParams, trunk_mjcf, trunk_spec
 
 __all__ = [
-    "MujocoPlant", "PlantState", "TrunkParams", "TrunkSim", "TrunkState", "default_nodes", "quasi_periodic",
-    "random_walk", "trunk_mjcf", "trunk_spec",
+    "MujocoPlant", "PlantState", "TrunkParams", "TrunkSim", "TrunkState", "asl_trunk", "default_nodes",
+    "family_params", "load_plant", "quasi_periodic", "random_walk", "trunk_family", "trunk_mjcf", "trunk_spec",
 ]
 
 _LAZY = {"TrunkSim": "trunk", "TrunkState": "trunk", "default_nodes": "trunk", "MujocoPlant": "plant",
-         "PlantState": "plant"}
+         "PlantState": "plant", "load_plant": "description", "asl_trunk": "asl", "trunk_family": "family",
+         "family_params": "family"}
 
 
 def __getattr__(name):

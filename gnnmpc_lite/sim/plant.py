@@ -92,9 +92,9 @@ class MujocoPlant:
 
     Examples
     --------
-    >>> xml = '''<mujoco><worldbody><body name="a" pos="0 0 -0.1"><joint type="hinge" axis="0 1 0"
+    >>> xml = '''<mujoco><worldbody><body name="a" pos="0 0 -0.1"><joint name="j" axis="0 1 0"
     ...   pos="0 0 0.1" damping="0.1"/><geom size="0.01" mass="0.1"/></body></worldbody>
-    ...   <actuator><motor joint="0" ctrlrange="-1 1"/></actuator></mujoco>'''
+    ...   <actuator><motor joint="j" ctrlrange="-1 1"/></actuator></mujoco>'''
     >>> plant = MujocoPlant(xml, nodes=["a"], dt=0.01)
     >>> plant.reset().shape, plant.nu, plant.u_max.tolist()
     ((1, 6), 1, [1.0])
