@@ -33,17 +33,36 @@ def _progress_bar(done: int, total: int, eta: float) -> None:
     sys.stderr.flush()
 
 
+def plant_from_args(args, **plant_kwargs):
+    """The plant of ``--plant PATH`` (a plant description JSON, :mod:`gnnmpc_lite.sim.description`), else
+    the built-in ``TrunkSim()``; ``plant_kwargs`` go to its constructor."""
+    path = getattr(args, "plant", None)
+    if path is None:
+        from .sim.trunk import TrunkSim
+
+        return TrunkSim(**plant_kwargs)
+    from .sim.description import load_plant
+
+    return load_plant(path, **plant_kwargs)
+
+
+def _own_output(args, default) -> None:
+    if getattr(args, "plant", None) is not None and Path(args.out) == Path(default):
+        raise ValueError(f"--out must be given with --plant, so the shipped {Path(default).name} is not overwritten")
+
+
 def cmd_collect(args) -> int:
     from .data import collect
     from .sim.excitation import excitation_signal
-    from .sim.trunk import TrunkSim
 
-    sim = TrunkSim()
+    _own_output(args, DEFAULT_TRAIN)
+    sim = plant_from_args(args)
     signal = excitation_signal(args.kind, sim.dt, sim.u_min, sim.u_max)
     steps = int(round(args.seconds / sim.dt))
     t0 = time.perf_counter()
     ds = collect(sim, signal, args.out, n_traj=args.n_traj, steps=steps, seed=args.seed,
-                 meta={"kind": args.kind, "plant": "TrunkSim()"}, progress=_progress_bar)
+                 meta={"kind": args.kind, "plant": str(args.plant) if args.plant else "TrunkSim()"},
+                 progress=_progress_bar)
     print(f"{args.out}: {ds.n_traj} trajectories x {ds.steps} steps, {time.perf_counter() - t0:.1f} s")
     return 0
 
@@ -54,9 +73,12 @@ def cmd_train(args) -> int:
     from .graph import chain
     from .io import write_atomic
 
+    _own_output(args, DEFAULT_MODEL)
     ds = load_dataset(args.data)
     x, u, y = one_step_samples(ds)
-    model = GNNDynamics.init(chain(x.shape[1]), u.shape[1], ds.dt, GNNConfig(), seed=args.seed)
+    graph = chain(x.shape[1]) if args.plant is None else _matching(plant_from_args(args), ds.x.shape[-2],
+                                                                   u.shape[1], ds.dt).graph
+    model = GNNDynamics.init(graph, u.shape[1], ds.dt, GNNConfig(), seed=args.seed)
     cfg = TrainConfig(epochs=args.epochs, seed=args.seed, batch_size=args.batch_size, lr=args.lr)
     # validation split by whole trajectories (the last tenth), so it is not correlated with training
     n_val = max(1, ds.n_traj // 10)
@@ -75,9 +97,21 @@ def cmd_train(args) -> int:
     return 0
 
 
+def _matching(plant, n_node: int, nu: int, dt: float):
+    """``plant`` if its nodes, inputs and period match a dataset's or model's, else a ValueError naming both."""
+    if (plant.n_node, plant.nu) != (n_node, nu) or abs(plant.dt - dt) > 1e-9 * dt:
+        raise ValueError(f"--plant has M={plant.n_node} nodes, nu={plant.nu}, dt={plant.dt} s but the data/model "
+                         f"has M={n_node}, nu={nu}, dt={dt} s")
+    return plant
+
+
 def cmd_evaluate(args) -> int:
     from .data import evaluate_rmse_mm
+    from .io import load_model
 
+    if args.plant is not None:  # the model must be one of this plant's
+        model = load_model(args.model)
+        _matching(plant_from_args(args), model.graph.n_node, model.nu, model.dt)
     rmse = evaluate_rmse_mm(args.model, args.data)
     print(f"{'model':<28}{'windows':>8}{'EE RMSE over 1 s [mm]':>26}")
     print(f"{Path(args.model).name:<28}{rmse.size:>8}{rmse.mean():>17.2f} +- {rmse.std():.2f}")
@@ -102,21 +136,21 @@ def cmd_track(args) -> int:
 
 
 def track_main(args) -> dict:
-    """``gnnmpc-lite track``: closed-loop GNN-MPC on the MuJoCo trunk; writes ``--plot/--csv/--json``.
+    """``gnnmpc-lite track``: closed-loop GNN-MPC on the MuJoCo trunk (or ``--plant``); writes ``--plot/--csv/--json``.
 
-    ``args`` has ``shape, radius_mm, period, seconds, model`` and optional ``plot, csv, json`` paths.
+    ``args`` has ``shape, radius_mm, period, seconds, model`` and optional ``plant, plot, csv, json`` paths.
     Returns the :meth:`TrackingResult.summary` dict.
     """
     from .io import load_model
-    from .sim.trunk import TrunkSim
     from .tracking import make_reference, run_tracking, trunk_controller
 
     model_path = Path(args.model)
     if not model_path.is_file():
         raise SystemExit(f"model file not found: {model_path} (train one with `gnnmpc-lite train`)")
     model = load_model(model_path)
-    plant = TrunkSim()
-    ref = make_reference(args.shape, args.radius_mm, args.period, args.seconds, plant.rest_state(), plant.dt)
+    plant = plant_from_args(args)
+    ref = make_reference(args.shape, args.radius_mm, args.period, args.seconds, plant.rest_state(), plant.dt,
+                         base=plant.base_position, orientation=plant.base_orientation)
     ctrl = trunk_controller(model, plant, ref)
     t0 = time.perf_counter()
 
@@ -146,6 +180,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--plot", type=Path, default=None)
     p.add_argument("--csv", type=Path, default=None)
     p.add_argument("--json", type=Path, default=None)
+    p.add_argument("--plant", type=Path, default=None,
+                   help="plant description JSON (e.g. data/plants/asl_trunk.json); default the built-in trunk")
     p.set_defaults(func=cmd_track)
 
     p = sub.add_parser("bench", help="run a benchmark script from benchmarks/")
@@ -160,6 +196,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seconds", type=float, default=20.0)
     p.add_argument("--kind", choices=("mixed", "random_walk", "quasi_periodic"), default="mixed")
     p.add_argument("--seed", type=int, default=TRAIN_SEED)
+    p.add_argument("--plant", type=Path, default=None,
+                   help="plant description JSON (e.g. data/plants/asl_trunk.json); default the built-in trunk")
     p.set_defaults(func=cmd_collect)
 
     p = sub.add_parser("train", help="train the trunk GNN on a dataset (one line per epoch)")
@@ -169,11 +207,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--batch-size", type=int, default=256)
     p.add_argument("--lr", type=float, default=1e-3)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--plant", type=Path, default=None,
+                   help="plant description JSON (e.g. data/plants/asl_trunk.json); default the built-in trunk")
     p.set_defaults(func=cmd_train)
 
     p = sub.add_parser("evaluate", help="open-loop end-effector RMSE on the held-out windows (Table I)")
     p.add_argument("--model", type=Path, default=DEFAULT_MODEL)
     p.add_argument("--data", type=Path, default=DEFAULT_EVAL)
+    p.add_argument("--plant", type=Path, default=None,
+                   help="plant description JSON (e.g. data/plants/asl_trunk.json); default the built-in trunk")
     p.set_defaults(func=cmd_evaluate)
     return parser
 

@@ -303,12 +303,14 @@ def trunk_controller(model, plant, reference, **overrides) -> SQPRTIController:
 
 
 def make_reference(shape: str, radius_mm: float, period: float, seconds: float, rest_pose, dt: float,
-                   arc: bool = True):
+                   arc: bool = True, base=None, orientation=None):
     """The CLI's reference: a circle of radius ``radius_mm`` or a figure-eight of half-width ``radius_mm``
-    (``arc``: on the trunk's reachable surface, see :mod:`gnnmpc_lite.references`)."""
+    (``arc``: on the trunk's reachable surface; ``base``, ``orientation``: the plant's base point (3,) and frame
+    (3, 3), default the origin and the world frame; see :mod:`gnnmpc_lite.references`)."""
     from .references import circle, figure_eight
 
     make = {"circle": circle, "figure8": figure_eight}.get(shape)
     if make is None:
         raise ValueError(f"`shape` must be 'circle' or 'figure8', got {shape!r}")
-    return make(1e-3 * radius_mm, period, rest_pose=rest_pose, seconds=seconds, dt=dt, arc=arc)
+    return make(1e-3 * radius_mm, period, rest_pose=rest_pose, seconds=seconds, dt=dt, arc=arc, base=base,
+                orientation=orientation)
