@@ -17,7 +17,8 @@ def measure_reach(sim, n_directions: int = 16, max_time: float = 6.0, tol: float
 
     Parameters
     ----------
-    sim : TrunkSim
+    sim : MujocoPlant
+        A trunk-like plant with ``nu = 2 S`` inputs ordered ``(a_1x, a_1y, ...)`` (``TrunkSim``, the ASL trunk).
         The plant (its state is reset; noise is ignored: noise-free states are read).
     n_directions : int
         ``J >= 1``.
