@@ -204,7 +204,7 @@ def toeplitz_update(condenser, lin, x_ref, x0, u_prev, node_rows, cost_terms, st
             if stats is not None:
                 stats.add("constraints", 2 * r * nx * (k + 1) * (1 + nu))
             row0 += r
-    return CondensedQP(H=H, g=g, C=C, l=lo, u=up, offset=float(offset), C_pattern=pattern)
+    return CondensedQP(H=H, g=g, C=C, l=lo, u=up, offset=float(offset), C_pattern=pattern, convex=True)
 
 
 def _recursion(condenser, plan, lin, x0, stats) -> None:
