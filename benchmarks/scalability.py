@@ -1,0 +1,328 @@
+"""Scalability in closed loop, M = 1 to 1000 nodes, frozen vs full sensitivities (issue 13; the paper's figure).
+
+For every M: the trunk-family member with M discs, every disc a node (``gnnmpc_lite.sim.family.trunk_family``,
+MuJoCo, ``.mjb``-cached), the shipped GNN moved onto ``chain(M)`` (it is size-agnostic), N = 20 at 100 Hz,
+:data:`gnnmpc_lite.tracking.TRUNK_TUNING` plus every node's velocity lightly weighted (``q_vel_total / M`` each)
+and a box on the end effector's position (``radius + 15 mm`` around its rest, the paper's state constraint).
+The end effector follows a circle (radius 20 mm, or 0.3 of the length of the shorter members; period 4 s); ``settle`` control steps, then ``steps`` timed
+ones. Both modes run on the same problem: ``sensitivities="frozen"`` (one stage of Jacobians, Toeplitz
+condensing) and ``"full"`` (every stage linearized, generic condenser).
+
+Recorded per (M, mode): median and p95 of each stage of the controller (rollout, linearize, condense, QP,
+total: wall time of ``SQPRTIController.timings``, the controller only, not the plant), the median thread CPU
+time of the whole step (what an idle machine would show), the end-effector error, and, on the frozen run's last
+problem, the Toeplitz and the generic condenser timed side by side (thread CPU time, same ``lin`` and OCP).
+
+Above ``--mujoco-max`` nodes (default 100) the MuJoCo member is not simulated: one control step of the
+1000-disc trunk costs about two minutes of MuJoCo time on this machine, so there the plant is the GNN itself
+from the straight rest pose (marked ``gnn``); the controller's work per step is the same, the error is not a
+transfer result. Full mode's rollout is part of its ``linearize`` (one forward sweep), so its rollout is 0.
+
+Run ``gnnmpc-lite bench scalability`` (``--quick``: M up to 100, fewer steps; ``--csv``, ``--plot``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import math
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from benchmarks._timing import dgemm_gflops
+
+FULL_SIZES = (1, 3, 10, 30, 100, 300, 1000)
+QUICK_SIZES = (1, 3, 10, 30, 100)
+MODES = ("frozen", "full")
+STAGES = (("rollout", "shift"), ("linearize", "linearize"), ("condense", "condense"), ("QP", "solve"),
+          ("total", "total"))
+REAL_TIME_MS = 10.0
+
+
+class ModelPlant:
+    """The GNN as the plant (for sizes whose MuJoCo simulation is unaffordable): ``dt, nu, bounds, reset, step``."""
+
+    def __init__(self, model, rest, u_min, u_max):
+        self.model, self.rest = model, rest
+        self.dt, self.nu = model.dt, model.nu
+        self.u_min, self.u_max = u_min, u_max
+        self.x = rest.copy()
+
+    def reset(self, seed=None):
+        self.x = self.rest.copy()
+        return self.x.copy()
+
+    def step(self, u):
+        self.x = self.model.step(self.x, np.clip(u, self.u_min, self.u_max))
+        return self.x.copy()
+
+    def rest_state(self):
+        return self.rest.copy()
+
+
+def transferred_model(M: int, path=None):
+    """The shipped GNN (trained on the 4-node trunk) on ``chain(M)``: the same weights on another graph."""
+    from gnnmpc_lite.data import DEFAULT_MODEL
+    from gnnmpc_lite.gnn import GNNDynamics
+    from gnnmpc_lite.graph import chain
+    from gnnmpc_lite.io import load_model
+
+    m = load_model(DEFAULT_MODEL if path is None else path)
+    return GNNDynamics(chain(M), m.nu, m.dt, m.psi, m.phi, m.norm, m.config)
+
+
+def make_plant(M: int, model, mujoco_max: int):
+    """``(plant, kind)``: the MuJoCo family member up to ``mujoco_max`` nodes, else the GNN (module docstring)."""
+    if M <= mujoco_max:
+        from gnnmpc_lite.sim.family import trunk_family
+
+        return trunk_family(M), "mujoco"
+    from gnnmpc_lite.sim.family import family_params
+
+    rest = np.zeros((M, 6))
+    rest[:, 2] = -np.arange(1, M + 1) * family_params(M).link_length  # the straight pose is the rest
+    return ModelPlant(model, rest, -8.0 * np.ones(model.nu), 8.0 * np.ones(model.nu)), "gnn"
+
+
+def make_controller(model, plant, ref, mode: str, radius: float, q_vel_total: float = 10.0):
+    """The SQP-RTI controller of the module docstring (``TRUNK_TUNING``, light velocity weights, EE box)."""
+    from gnnmpc_lite.mpc import SQPRTIController
+    from gnnmpc_lite.ocp import NodeConstraint
+    from gnnmpc_lite.qp import QPSettings, QPSolver
+    from gnnmpc_lite.tracking import trunk_controller
+
+    base = trunk_controller(model, plant, ref)
+    ocp = base.ocp
+    M = ocp.n_node
+    Q = np.array(ocp.Q)
+    Q[:, :, 3:, 3:] += (q_vel_total / M) * np.eye(3)
+    ee = plant.rest_state()[-1, :3]
+    half = np.array([radius + 0.015, radius + 0.015, 0.05])
+    box = NodeConstraint(M - 1, np.hstack([np.vstack([np.eye(3), -np.eye(3)]), np.zeros((6, 3))]),
+                         np.concatenate([ee + half, -(ee - half)]))
+    ocp = ocp.replace(Q=Q, state_constraints=(box,))
+    return SQPRTIController(model, ocp, filter_time_constant=base.filter_time_constant,
+                            reference_shift=base.reference_shift, solver=QPSolver(QPSettings(check_termination=10)),
+                            dt=plant.dt, sensitivities=mode)
+
+
+def condense_side_by_side(ctrl, repeats: int = 5) -> tuple[float, float]:
+    """Thread CPU seconds (medians) of the Toeplitz and the generic condenser on the controller's last problem."""
+    from gnnmpc_lite.condensing import Condenser
+
+    lin, ocp, x0 = ctrl.last_lin, ctrl.last_ocp, ctrl._x0
+    cond = Condenser(lin.graph, ocp)
+    out = []
+    for data in (lin, lin.time_varying()):
+        cond.update(data, ocp.x_ref, x0, ocp.u_prev, ocp.node_rows, ocp.cost_terms)
+        times = []
+        for _ in range(repeats):
+            t0 = time.thread_time()
+            cond.update(data, ocp.x_ref, x0, ocp.u_prev, ocp.node_rows, ocp.cost_terms)
+            times.append(time.thread_time() - t0)
+        out.append(float(np.median(times)))
+    return out[0], out[1]
+
+
+def run_size(M: int, mode: str, steps: int, settle: int, mujoco_max: int, model_path=None) -> dict:
+    """One closed loop of ``settle + steps`` control steps; the row of the table for ``(M, mode)``."""
+    from gnnmpc_lite.references import circle
+    from gnnmpc_lite.sim.family import family_params
+    from gnnmpc_lite.tracking import run_tracking
+
+    model = transferred_model(M, model_path)
+    plant, kind = make_plant(M, model, mujoco_max)
+    dt = plant.dt
+    radius = min(0.02, 0.3 * M * family_params(M).link_length)  # short members cannot reach 20 mm sideways
+    ref = circle(radius, 4.0, rest_pose=plant.rest_state(), seconds=steps * dt, dt=dt, base=np.zeros(3))
+    ctrl = make_controller(model, plant, ref, mode, radius)
+    res = run_tracking(plant, ctrl, ref, steps * dt, settle_seconds=settle * dt, plan_every=0)
+    row = dict(M=M, mode=mode, plant=kind, steps=steps)
+    tim = {k: 1e3 * np.asarray(v)[-steps:] for k, v in res.timings.items()}
+    for name, key in STAGES:
+        row[f"{name}_ms"] = float(np.median(tim[key]))
+        row[f"{name}_p95_ms"] = float(np.percentile(tim[key], 95))
+    row["cpu_ms"] = float(np.median(tim["cpu"]))
+    s = res.summary()
+    row["ee_mean_mm"], row["ee_max_mm"] = s["mean_error_mm"], s["max_error_mm"]
+    row["qp_failures"] = s["qp_failures"]
+    row["toeplitz_ms"] = row["generic_ms"] = math.nan
+    if mode == "frozen":
+        t_fast, t_gen = condense_side_by_side(ctrl, repeats=3 if M >= 300 else 5)
+        row["toeplitz_ms"], row["generic_ms"] = 1e3 * t_fast, 1e3 * t_gen
+    return row
+
+
+def run(sizes=FULL_SIZES, steps: int = 100, settle: int = 50, mujoco_max: int = 100, modes=MODES,
+        progress=None) -> list[dict]:
+    """Every ``(M, mode)`` of ``sizes x modes``; one row each (see :func:`run_size`)."""
+    rows = []
+    for M in sizes:
+        for mode in modes:
+            t0 = time.perf_counter()
+            rows.append(run_size(M, mode, steps, settle, mujoco_max))
+            if progress is not None:
+                r = rows[-1]
+                progress(f"M={M:5d} {mode:>6} ({r['plant']}): total {r['total_ms']:.2f} ms, condense "
+                         f"{r['condense_ms']:.2f} ms, EE {r['ee_mean_mm']:.1f} mm [{time.perf_counter() - t0:.0f} s]")
+    return rows
+
+
+def slope(rows, mode: str, key: str, m0: int = 100, m1: int = 1000) -> float:
+    """Log-log slope of ``key`` between ``M = m0`` and ``m1`` in ``mode`` (NaN if a size is missing)."""
+    by = {r["M"]: r[key] for r in rows if r["mode"] == mode}
+    if m0 not in by or m1 not in by:
+        return math.nan
+    return math.log(by[m1] / by[m0]) / math.log(m1 / m0)
+
+
+def frontier(rows, mode: str, key: str = "total_ms", limit: float = REAL_TIME_MS):
+    """Largest M whose median ``key`` is at most ``limit`` ms (``None`` if none), and the next size's row."""
+    mine = sorted((r for r in rows if r["mode"] == mode), key=lambda r: r["M"])
+    best, nxt = None, None
+    for r in mine:
+        if r[key] <= limit and nxt is None:
+            best = r["M"]
+        elif nxt is None:
+            nxt = r
+    return best, nxt
+
+
+def print_table(rows, gflops: float | None = None) -> None:
+    print("median [p95] wall time of each stage in ms (controller only), thread CPU of the step, EE error")
+    print(f"{'M':>5} {'mode':>6} {'plant':>6}" + "".join(f"{n:>16}" for n, _ in STAGES)
+          + f"{'cpu':>8}{'EE mm':>8}{'fail':>5}")
+    for r in rows:
+        cells = "".join(f"{r[f'{n}_ms']:>8.2f} [{r[f'{n}_p95_ms']:>5.1f}]" for n, _ in STAGES)
+        print(f"{r['M']:>5} {r['mode']:>6} {r['plant']:>6}{cells}{r['cpu_ms']:>8.2f}{r['ee_mean_mm']:>8.1f}"
+              f"{r['qp_failures']:>5}")
+    print("condensing the frozen run's last problem (thread CPU, ms): Toeplitz vs generic")
+    for r in rows:
+        if r["mode"] == "frozen":
+            print(f"{r['M']:>5} {r['toeplitz_ms']:>9.3f} {r['generic_ms']:>9.3f}  {r['generic_ms'] / r['toeplitz_ms']:>6.1f}x")
+    if gflops:
+        print(f"dgemm on this machine during the run: {gflops:.1f} GFLOP/s")
+
+
+def check_targets(rows, gflops: float) -> list[str]:
+    """The issue's targets as printable lines (measured value, target, met or missed)."""
+    lines = []
+
+    def line(text, value, ok):
+        lines.append(f"{'met   ' if ok else 'MISSED'} {text}: {value}")
+
+    big = {r["M"]: r for r in rows if r["mode"] == "frozen"}
+    top = max(big) if big else None
+    if top is not None:
+        r = big[top]
+        ratio = r["generic_ms"] / r["toeplitz_ms"]
+        line(f"Toeplitz condense >= 10x faster than generic at M={top}", f"{ratio:.1f}x "
+             f"({r['toeplitz_ms']:.2f} vs {r['generic_ms']:.2f} ms CPU)", ratio >= 10)
+    for mode in MODES:
+        s = slope(rows, mode, "condense_ms")
+        if math.isfinite(s):
+            line(f"condense log-log slope <= 1.1 between M=100 and 1000 ({mode})", f"{s:.2f}", s <= 1.1)
+    for mode in MODES:
+        for key, what in (("total_ms", "wall"), ("cpu_ms", "thread CPU")):
+            best, nxt = frontier(rows, mode, key)
+            limit = ""
+            if nxt is not None:
+                name = max((n for n, _ in STAGES[:-1]), key=lambda n: nxt[f"{n}_ms"])
+                limit = f"; at M={nxt['M']}: {nxt[key]:.1f} ms, largest stage {name} {nxt[f'{name}_ms']:.1f} ms"
+            text = f"real-time frontier ({mode}, median {what} step <= {REAL_TIME_MS:.0f} ms"
+            if mode == "frozen":
+                line(text + ", goal M >= 100)", f"M = {best}{limit}", best is not None and best >= 100)
+            else:
+                lines.append(f"info   {text}): M = {best}{limit}")
+    lines.append(f"       dgemm {gflops:.1f} GFLOP/s; 1-min load average {os.getloadavg()[0]:.2f} on "
+                 f"{os.cpu_count()} CPUs (wall times inflate when the load exceeds the CPUs; CPU times do not)")
+    return lines
+
+
+def write_csv(rows, path) -> None:
+    from gnnmpc_lite.io import atomic_open
+
+    keys = list(rows[0])
+    with atomic_open(path, "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=keys)
+        w.writeheader()
+        for r in rows:
+            w.writerow({k: (f"{r[k]:.6g}" if isinstance(r[k], float) else r[k]) for k in keys})
+
+
+def plot(rows, path=None):
+    """The paper's scalability figure: log-log stage times against M, one panel per mode."""
+    import matplotlib
+
+    if path is not None:
+        matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2), sharey=True)
+    for ax, mode in zip(axes, MODES):
+        mine = sorted((r for r in rows if r["mode"] == mode), key=lambda r: r["M"])
+        M = np.array([r["M"] for r in mine], float)
+        for (name, _), style in zip(STAGES, ("o-", "s-", "^-", "v-", "k*-")):
+            y = np.array([r[f"{name}_ms"] for r in mine])
+            ok = y > 0
+            if ok.any():
+                ax.loglog(M[ok], y[ok], style, ms=4, label=name)
+        if mode == "frozen":
+            gen = np.array([r["generic_ms"] for r in mine])
+            ax.loglog(M, gen, "^:", color="C2", alpha=0.6, ms=3, label="generic condense (same problem, CPU)")
+        ax.axhline(REAL_TIME_MS, color="r", lw=0.8, ls="--", label="10 ms (100 Hz)")
+        ax.loglog(M, 0.01 * M, ":", color="gray", label="slope 1")
+        ax.set_title(f"{mode} sensitivities" + (" (Toeplitz condensing)" if mode == "frozen" else ""))
+        ax.set_xlabel("number of nodes M")
+        ax.grid(True, which="both", alpha=0.3)
+    axes[0].set_ylabel("median time per control step [ms]")
+    axes[0].legend(fontsize=7)
+    fig.tight_layout()
+    if path is not None:
+        from gnnmpc_lite.io import atomic_open
+
+        with atomic_open(path, "wb") as fh:
+            fig.savefig(fh, dpi=120, format=Path(path).suffix[1:] or "png")
+    return fig
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help=f"M in {QUICK_SIZES}, 30 steps after 20 settle steps")
+    parser.add_argument("--sizes", type=int, nargs="+", default=None, help="node counts M (default: all of them)")
+    parser.add_argument("--steps", type=int, default=None, help="timed control steps per run (default 100)")
+    parser.add_argument("--settle", type=int, default=None, help="control steps before timing (default 50)")
+    parser.add_argument("--mujoco-max", type=int, default=100,
+                        help="largest M simulated in MuJoCo; above it the GNN is the plant (module docstring)")
+    parser.add_argument("--csv", type=Path, default=None, help="write the table as CSV")
+    parser.add_argument("--plot", type=Path, default=None, help="write the log-log figure (PNG)")
+    args = parser.parse_args(argv)
+    sizes, steps, settle = (QUICK_SIZES, 30, 20) if args.quick else (FULL_SIZES, 100, 50)
+    sizes = tuple(args.sizes) if args.sizes else sizes
+    steps = args.steps or steps
+    settle = args.settle if args.settle is not None else settle
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(limits=1, user_api="blas"):  # the control loop's setting (tracking.blas_threads)
+        gflops = dgemm_gflops(n=1000)
+        rows = run(sizes, steps, settle, args.mujoco_max, progress=lambda s: print(s, file=sys.stderr, flush=True))
+        gflops = max(gflops, dgemm_gflops(n=1000))
+    print(f"single-threaded BLAS; N = 20, nu = 6, {steps} timed steps after {settle}")
+    print_table(rows, gflops)
+    for text in check_targets(rows, gflops):
+        print(text)
+    if args.csv:
+        write_csv(rows, args.csv)
+        print(f"wrote {args.csv}")
+    if args.plot:
+        plot(rows, args.plot)
+        print(f"wrote {args.plot}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
