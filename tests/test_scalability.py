@@ -1,0 +1,62 @@
+"""The reduced scalability benchmark (M up to 100, closed loop on the MuJoCo trunk family) and its summaries."""
+
+import csv
+import math
+
+import numpy as np
+import pytest
+
+from benchmarks import scalability as bench
+
+pytest.importorskip("mujoco")
+
+
+@pytest.fixture(scope="module")
+def rows():
+    return bench.run(bench.QUICK_SIZES, steps=10, settle=5, mujoco_max=100)
+
+
+def test_reduced_run_covers_every_size_and_mode(rows):
+    assert [(r["M"], r["mode"]) for r in rows] == [(m, mode) for m in bench.QUICK_SIZES for mode in bench.MODES]
+    for r in rows:
+        assert r["plant"] == "mujoco"
+        for name, _ in bench.STAGES:
+            assert np.isfinite(r[f"{name}_ms"]) and r[f"{name}_p95_ms"] >= r[f"{name}_ms"] >= 0.0
+        assert r["total_ms"] > 0 and r["cpu_ms"] > 0 and np.isfinite(r["ee_mean_mm"])
+        # full mode's rollout is inside its linearize (one forward sweep); frozen mode times a real rollout
+        assert (r["rollout_ms"] == 0.0) == (r["mode"] == "full")
+
+
+def test_frozen_linearizes_and_condenses_far_less_at_M100(rows):
+    by = {(r["M"], r["mode"]): r for r in rows}
+    frozen, full = by[(100, "frozen")], by[(100, "full")]
+    # generous ratios (measured about 18x and 6x on a loaded 2-core machine)
+    assert frozen["linearize_ms"] * 3 < full["linearize_ms"]
+    assert frozen["toeplitz_ms"] * 2 < frozen["generic_ms"]
+    assert math.isnan(full["toeplitz_ms"])
+
+
+def test_summaries_table_csv_and_figure(rows, tmp_path, capsys):
+    lines = bench.check_targets(rows, gflops=20.0)
+    assert any("Toeplitz condense >= 10x" in s for s in lines)
+    assert sum("real-time frontier" in s for s in lines) == 4
+    bench.print_table(rows, 20.0)
+    out = capsys.readouterr().out
+    assert "Toeplitz vs generic" in out and out.count("mujoco") == len(rows)
+    bench.write_csv(rows, tmp_path / "s.csv")
+    with open(tmp_path / "s.csv", newline="") as fh:
+        back = list(csv.DictReader(fh))
+    assert [int(r["M"]) for r in back] == [r["M"] for r in rows]
+    bench.plot(rows, tmp_path / "s.png")
+    assert (tmp_path / "s.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_slope_and_frontier_on_known_rows():
+    rows = [dict(M=m, mode="frozen", total_ms=0.05 * m, cpu_ms=0.05 * m, condense_ms=0.01 * m ** 1.5)
+            for m in (1, 10, 100, 1000)]
+    assert bench.slope(rows, "frozen", "condense_ms") == pytest.approx(1.5)
+    assert math.isnan(bench.slope(rows, "full", "condense_ms"))
+    best, nxt = bench.frontier(rows, "frozen")
+    assert best == 100 and nxt["M"] == 1000  # 5 ms at M = 100, 50 ms at M = 1000
+    best, nxt = bench.frontier(rows, "frozen", limit=0.01)
+    assert best is None and nxt["M"] == 1
