@@ -144,6 +144,8 @@ class MujocoPlant:
         if self.reset_perturbation < 0:
             raise ValueError(f"`reset_perturbation` must be >= 0, got {self.reset_perturbation}")
         self.rest_time = float(as_float_array(rest_time, "rest_time", ()))
+        if self.rest_time < 0:
+            raise ValueError(f"`rest_time` must be >= 0 s, got {self.rest_time}")
         if graph is None:
             graph = tree_graph(m, self._node_body)
         elif not isinstance(graph, Graph) or graph.n_node != self.n_node:
