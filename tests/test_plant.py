@@ -123,6 +123,10 @@ def test_noise_delay_and_snapshots_are_the_shared_implementation():
     first = np.array([b.step(u) for u in us])
     b.set_state(snap)
     np.testing.assert_array_equal(np.array([b.step(u) for u in us]), first)
+    b.set_state(snap)  # reading the rest pose in between leaves the trajectory untouched
+    np.testing.assert_array_equal(np.array([(b.rest_state(), b.step(u))[1] for u in us]), first)
+    with pytest.raises(ValueError, match=r"`state.pending` must have shape \(1, 3\)"):
+        a.set_state(snap)
 
 
 def test_trunk_sim_is_a_configured_mujoco_plant_with_its_base_at_the_origin():

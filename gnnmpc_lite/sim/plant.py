@@ -269,13 +269,16 @@ class MujocoPlant:
 
     def rest_state(self) -> np.ndarray:
         """Noise-free node states (M, 6) in the rest pose (zero input, settled)."""
-        saved = self.get_state()
+        sig = mujoco.mjtState.mjSTATE_INTEGRATION
+        saved = np.empty(mujoco.mj_stateSize(self.model, sig))
+        mujoco.mj_getState(self.model, self.data, saved, sig)
         d = self.data
         d.qpos[:] = self._rest_qpos()
         d.qvel[:] = 0.0
-        mujoco.mj_forward(self.model, d)
+        self._refresh()  # positions and velocities only: a full mj_forward costs seconds on a 1000-disc chain
         x = self.true_state()
-        self.set_state(saved)
+        mujoco.mj_setState(self.model, d, saved, sig)
+        self._refresh()
         return x
 
     def _rest_key(self):
@@ -359,6 +362,9 @@ class MujocoPlant:
         """Restore a snapshot from ``get_state``."""
         if not isinstance(state, PlantState):
             raise TypeError(f"`state` must be a PlantState, got {type(state).__name__}")
+        if state.pending.shape != (self.delay_steps, self.nu):
+            raise ValueError(f"`state.pending` must have shape ({self.delay_steps}, {self.nu}), "
+                             f"got {state.pending.shape}")
         sig = mujoco.mjtState.mjSTATE_INTEGRATION
         mujoco.mj_setState(self.model, self.data, state.physics, sig)
         self._pending = deque(np.array(u) for u in state.pending)
