@@ -125,7 +125,7 @@ def test_noise_delay_and_snapshots_are_the_shared_implementation():
     np.testing.assert_array_equal(np.array([b.step(u) for u in us]), first)
     b.set_state(snap)  # reading the rest pose in between leaves the trajectory untouched
     np.testing.assert_array_equal(np.array([(b.rest_state(), b.step(u))[1] for u in us]), first)
-    with pytest.raises(ValueError, match=r"`state.pending` must have shape \(1, 3\)"):
+    with pytest.raises(ValueError, match=r"`state.pending` must have shape \(0, 3\), got \(1, 3\)"):
         a.set_state(snap)
 
 
