@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import runpy
 import sys
 import time
@@ -25,6 +26,45 @@ ROOT = DATA.parent
 TRAIN_SEED, EVAL_SEED = 0, 10_000
 
 
+#: Figure formats ``--plot`` accepts (those matplotlib's Agg backend writes), checked before any work starts.
+PLOT_FORMATS = ("png", "pdf", "svg", "jpg", "jpeg", "eps", "ps", "tif", "tiff", "webp")
+MAX_SECONDS = 24 * 3600.0  # longest --seconds accepted (a day at 100 Hz is 8.6 million steps)
+
+
+def check_output_path(path, *, plot: bool = False) -> Path:
+    """Refuse, before any long work starts, an output path that could not be written afterwards.
+
+    ``path`` must not be a directory, its folder must exist or be creatable and must accept a new file (probed
+    with a temporary file that is removed again), and a plot needs a known suffix (:data:`PLOT_FORMATS`).
+    Raises ``ValueError`` naming the path; returns it as a ``Path``.
+    """
+    import tempfile
+
+    path = Path(path)
+    if path.is_dir():
+        raise ValueError(f"output path {path} is a directory, expected a file path")
+    if plot and path.suffix.lower().lstrip(".") not in PLOT_FORMATS:
+        raise ValueError(f"plot path {path} must end in one of {', '.join('.' + f for f in PLOT_FORMATS)}, "
+                         f"got {path.suffix or 'no suffix'}")
+    parent = path.parent
+    try:
+        parent.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=parent, prefix=f".{path.name}.", suffix=".probe"):
+            pass
+    except OSError as exc:
+        raise ValueError(f"cannot write {path}: {exc.strerror or exc}") from exc
+    if path.exists() and not os.access(path, os.W_OK):
+        raise ValueError(f"cannot write {path}: the file is not writable")
+    return path
+
+
+def _seconds(value: float, name: str = "--seconds") -> float:
+    """A duration: finite, > 0 and at most :data:`MAX_SECONDS`."""
+    if not np.isfinite(value) or not 0 < value <= MAX_SECONDS:
+        raise ValueError(f"`{name}` must be a finite number of seconds in (0, {MAX_SECONDS:.0f}], got {value}")
+    return float(value)
+
+
 def _progress_bar(done: int, total: int, eta: float) -> None:
     width = 30
     fill = int(width * done / total)
@@ -38,9 +78,13 @@ def cmd_collect(args) -> int:
     from .sim.excitation import excitation_signal
     from .sim.trunk import TrunkSim
 
+    check_output_path(args.out)
+    seconds = _seconds(args.seconds)
+    if args.n_traj < 1:
+        raise ValueError(f"`--n-traj` must be >= 1, got {args.n_traj}")
     sim = TrunkSim()
     signal = excitation_signal(args.kind, sim.dt, sim.u_min, sim.u_max)
-    steps = int(round(args.seconds / sim.dt))
+    steps = int(round(seconds / sim.dt))
     t0 = time.perf_counter()
     ds = collect(sim, signal, args.out, n_traj=args.n_traj, steps=steps, seed=args.seed,
                  meta={"kind": args.kind, "plant": "TrunkSim()"}, progress=_progress_bar)
@@ -54,6 +98,11 @@ def cmd_train(args) -> int:
     from .graph import chain
     from .io import write_atomic
 
+    check_output_path(args.out)
+    check_output_path(Path(args.out).with_suffix(".history.csv"))
+    if args.epochs < 1 or args.batch_size < 1 or not args.lr > 0:
+        raise ValueError(f"need --epochs >= 1, --batch-size >= 1 and --lr > 0, got {args.epochs}, "
+                         f"{args.batch_size}, {args.lr}")
     ds = load_dataset(args.data)
     x, u, y = one_step_samples(ds)
     model = GNNDynamics.init(chain(x.shape[1]), u.shape[1], ds.dt, GNNConfig(), seed=args.seed)
@@ -111,12 +160,20 @@ def track_main(args) -> dict:
     from .sim.trunk import TrunkSim
     from .tracking import make_reference, run_tracking, trunk_controller
 
+    for name in ("json", "csv", "plot"):  # every output checked before the run, not after it
+        if getattr(args, name, None) is not None:
+            check_output_path(getattr(args, name), plot=name == "plot")
+    seconds = _seconds(args.seconds)
+    if not (np.isfinite(args.period) and args.period > 0 and np.isfinite(args.radius_mm) and args.radius_mm > 0):
+        raise ValueError(f"need a finite --period > 0 and --radius-mm > 0, got {args.period} and {args.radius_mm}")
     model_path = Path(args.model)
     if not model_path.is_file():
         raise SystemExit(f"model file not found: {model_path} (train one with `gnnmpc-lite train`)")
     model = load_model(model_path)
     plant = TrunkSim()
-    ref = make_reference(args.shape, args.radius_mm, args.period, args.seconds, plant.rest_state(), plant.dt)
+    if abs(model.dt - plant.dt) > 1e-9 * plant.dt:
+        raise ValueError(f"model {model_path} has dt={model.dt} s but the plant steps dt={plant.dt} s")
+    ref = make_reference(args.shape, args.radius_mm, args.period, seconds, plant.rest_state(), plant.dt)
     ctrl = trunk_controller(model, plant, ref)
     t0 = time.perf_counter()
 
@@ -125,8 +182,8 @@ def track_main(args) -> dict:
         if done == total or sys.stderr.isatty() or done % 500 == 0:
             sys.stderr.write(f"step {done}/{total} ({time.perf_counter() - t0:.0f} s){end}")
 
-    res = run_tracking(plant, ctrl, ref, args.seconds, progress=progress)
-    for name, write in (("plot", res.plot), ("csv", res.to_csv), ("json", res.to_json)):
+    res = run_tracking(plant, ctrl, ref, seconds, progress=progress)
+    for name, write in (("json", res.to_json), ("csv", res.to_csv), ("plot", res.plot)):  # the summary first
         path = getattr(args, name, None)
         if path is not None:
             write(path)
@@ -138,42 +195,44 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
 
     p = sub.add_parser("track", help="closed-loop GNN-MPC tracking on the simulated trunk (the main job)")
-    p.add_argument("--shape", choices=("circle", "figure8"), default="circle")
+    p.add_argument("--shape", choices=("circle", "figure8"), default="circle", help="reference path of the end effector")
     p.add_argument("--radius-mm", type=float, default=40.0, help="circle radius, or half-width of the eight")
     p.add_argument("--period", type=float, default=10.0, help="seconds per lap")
     p.add_argument("--seconds", type=float, default=20.0, help="closed-loop duration")
-    p.add_argument("--model", type=Path, default=DEFAULT_MODEL)
-    p.add_argument("--plot", type=Path, default=None)
-    p.add_argument("--csv", type=Path, default=None)
-    p.add_argument("--json", type=Path, default=None)
+    p.add_argument("--model", type=Path, default=DEFAULT_MODEL, help="trained model file (.npz)")
+    p.add_argument("--plot", type=Path, default=None, help="write the tracking plot here (.png, .pdf, .svg, ...)")
+    p.add_argument("--csv", type=Path, default=None, help="write one row per sample here")
+    p.add_argument("--json", type=Path, default=None, help="write the summary here")
     p.set_defaults(func=cmd_track)
 
     p = sub.add_parser("bench", help="run a benchmark script from benchmarks/")
     p.add_argument("which", nargs="?", default="scaling",
-                   choices=("scaling", "linearize", "tracking", "hil", "obstacles"))
+                   choices=("scaling", "linearize", "tracking", "hil", "obstacles", "step"),
+                   help="which benchmark (benchmarks/NAME.py)")
     p.add_argument("rest", nargs=argparse.REMAINDER, help="arguments passed to the script (e.g. --quick)")
     p.set_defaults(func=cmd_bench)
 
     p = sub.add_parser("collect", help="collect trunk trajectories into a resumable dataset file")
-    p.add_argument("--out", type=Path, default=DEFAULT_TRAIN)
-    p.add_argument("--n-traj", type=int, default=50)
-    p.add_argument("--seconds", type=float, default=20.0)
-    p.add_argument("--kind", choices=("mixed", "random_walk", "quasi_periodic"), default="mixed")
-    p.add_argument("--seed", type=int, default=TRAIN_SEED)
+    p.add_argument("--out", type=Path, default=DEFAULT_TRAIN, help="dataset file; an interrupted run resumes")
+    p.add_argument("--n-traj", type=int, default=50, help="number of trajectories")
+    p.add_argument("--seconds", type=float, default=20.0, help="length of each trajectory")
+    p.add_argument("--kind", choices=("mixed", "random_walk", "quasi_periodic"), default="mixed",
+                   help="input excitation (mixed: drawn per trajectory)")
+    p.add_argument("--seed", type=int, default=TRAIN_SEED, help="seed of the first trajectory (one per trajectory)")
     p.set_defaults(func=cmd_collect)
 
     p = sub.add_parser("train", help="train the trunk GNN on a dataset (one line per epoch)")
-    p.add_argument("--data", type=Path, default=DEFAULT_TRAIN)
-    p.add_argument("--out", type=Path, default=DEFAULT_MODEL)
-    p.add_argument("--epochs", type=int, default=100)
-    p.add_argument("--batch-size", type=int, default=256)
-    p.add_argument("--lr", type=float, default=1e-3)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--data", type=Path, default=DEFAULT_TRAIN, help="training dataset (from collect)")
+    p.add_argument("--out", type=Path, default=DEFAULT_MODEL, help="model file to write (+ .history.csv)")
+    p.add_argument("--epochs", type=int, default=100, help="maximum number of epochs")
+    p.add_argument("--batch-size", type=int, default=256, help="samples per minibatch")
+    p.add_argument("--lr", type=float, default=1e-3, help="initial Adam step size")
+    p.add_argument("--seed", type=int, default=0, help="seed of the initial weights and the shuffles")
     p.set_defaults(func=cmd_train)
 
     p = sub.add_parser("evaluate", help="open-loop end-effector RMSE on the held-out windows (Table I)")
-    p.add_argument("--model", type=Path, default=DEFAULT_MODEL)
-    p.add_argument("--data", type=Path, default=DEFAULT_EVAL)
+    p.add_argument("--model", type=Path, default=DEFAULT_MODEL, help="model file to evaluate")
+    p.add_argument("--data", type=Path, default=DEFAULT_EVAL, help="held-out dataset (windows of 1 s)")
     p.set_defaults(func=cmd_evaluate)
     return parser
 
@@ -182,7 +241,7 @@ def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
-    except (ValueError, FileNotFoundError) as exc:
+    except (ValueError, TypeError, OSError) as exc:  # bad input or an unwritable/unreadable file: exit code 2
         print(f"gnnmpc-lite {args.command}: error: {exc}", file=sys.stderr)
         return 2
 

@@ -138,6 +138,9 @@ class CondenseStats:
         self.parts[part] = self.parts.get(part, 0) + int(n)
 
 
+_STACK_ROWS = 512  # up to this many cost rows over all stages, H comes from one rank-k update at the end
+
+
 def check_problem(lin, ocp, x0) -> np.ndarray:
     """Check that ``lin``, ``ocp`` and ``x0`` describe the same problem; return ``x0`` as (M, nx) floats."""
     if not isinstance(lin, LinearGraphDynamics):
@@ -197,6 +200,7 @@ class Condenser:
         # --- the cost: weight factors and, per stage, the weighted nodes and coordinates
         S, self._active, self._diagonal = ocp.weight_factors()
         self._stage_terms = [_stage_factor(S[k], self._active[k], self._diagonal) for k in range(N + 1)]
+        self._cost_rows = sum(0 if t is None else t[1].shape[0] * t[1].shape[1] for t in self._stage_terms)
         # --- the input part: H0 = R_bar (+ D^T S_bar D), g0 = -R_bar u^r, input-bound rows
         self._H0 = np.zeros((n, n))
         for k in range(N):
@@ -293,11 +297,18 @@ class Condenser:
         G = bufs[0][:M * nx].reshape(M, nx, 1)
         G[:, :, 0] = x0
         row0 = n
+        n_rows = self._cost_rows + (0 if cost_terms is None else (N + 1) * M * cost_terms.L.shape[2])
+        F_all = np.zeros((n_rows, 1 + n)) if n_rows <= _STACK_ROWS else None  # small problems: one syrk at the end
+        f_row = 0
         for k in range(N + 1):
             kn = k * nu
             live = 1 + kn
             extra = None if cost_terms is None else (cost_terms.L[k], cost_terms.t[k])
-            offset += _add_stage_cost(self._stage_terms[k], live, G, x_ref[k], extra, H, g, work, stats)
+            if F_all is None:
+                offset += _add_stage_cost(self._stage_terms[k], live, G, x_ref[k], extra, H, g, work, stats)
+            else:
+                f_row += _add_stage_cost(self._stage_terms[k], live, G, x_ref[k], extra, H, g, work, stats,
+                                         stack=(F_all, f_row))
             for node_r, coef, rhs in self._stage_rows(k, node_rows):
                 # rows C^i_x Gamma^i_{u,k}, produced here and not stored as Gamma
                 r = node_r.size
@@ -338,6 +349,13 @@ class Condenser:
             G_next[sel, :, 0] += c[k][sel]
             G_next[sel, :, live:live + nu] = B[k][sel]
             G = G_next
+        if F_all is not None and f_row:
+            T = F_all[:f_row].T @ F_all[:f_row]
+            if stats is not None:
+                stats.add("hessian", (n + 1) * (n + 2) * f_row)
+            H += T[1:, 1:]
+            g += T[1:, 0]
+            offset += 0.5 * float(T[0, 0])
         return CondensedQP(H=H, g=g, C=C, l=lo, u=up, offset=float(offset), C_pattern=pattern, convex=True)
 
     def _stage_rows(self, k, node_rows):
@@ -419,8 +437,12 @@ def _stage_factor(S_k, act, diagonal):
     return sel, np.ascontiguousarray(Sk), coords
 
 
-def _add_stage_cost(term, live, G, ref, extra, H, g, work, stats) -> float:
+def _add_stage_cost(term, live, G, ref, extra, H, g, work, stats, stack=None) -> float:
     r"""Add stage ``k``'s cost to ``H`` and ``g`` and return its constant, all from one rank-k update.
+
+    With ``stack = (F_all, row)`` the rows are instead copied into ``F_all[row:, :live]`` (zero-padded) for one
+    rank-k update over all stages at the end (:meth:`Condenser._update` does this for small problems, where the
+    per-stage calls cost more than the flops); the return value is then the number of rows written.
 
     With :math:`F^i = S^i_k [w^i_k - x^{i,r}_k \mid \Gamma^i_{u,k}]` and :math:`S^{i\top}_k S^i_k = Q^i_k`
     (plus the rows :math:`[L^i_k w^i_k - t^i_k \mid L^i_k \Gamma^i_{u,k}]` of ``extra = (L_k, t_k)``),
@@ -457,8 +479,12 @@ def _add_stage_cost(term, live, G, ref, extra, H, g, work, stats) -> float:
         used += E.size
         parts.append(E.reshape(-1, live))
     if not parts:
-        return 0.0
+        return 0.0 if stack is None else 0
     F = parts[0] if len(parts) == 1 else work[:used].reshape(-1, live)  # the parts lie back to back in `work`
+    if stack is not None:
+        F_all, row = stack
+        F_all[row:row + F.shape[0], :live] = F
+        return F.shape[0]
     T = F.T @ F  # NumPy dispatches F^T F to BLAS syrk
     if stats is not None:
         stats.add("hessian", live * (live + 1) * F.shape[0])

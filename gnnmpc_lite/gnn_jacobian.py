@@ -70,18 +70,23 @@ def _block(model, xs, us, acts, x_next):
         D_x = D_x + model._aggregate(D_e.reshape(n, -1, 3 * NX)).reshape(n, m, 3, NX)
     else:
         D_e = np.zeros((n, 0, 3, NX))
-    eye = np.eye(3)
-    A_self = np.zeros((n, m, NX, NX))
-    A_self[..., :3, :3] = eye
-    A_self[..., :3, 3:] = dt * eye
-    A_self[..., 3:, 3:] = eye
-    A_self[..., :3, :] += dt * D_x
-    A_self[..., 3:, :] += D_x
+    A_self = np.empty((n, m, NX, NX))
+    A_self[..., 3:, :] = D_x
+    A_self[..., :3, :] = dt * D_x
+    A_self[..., 3:, 3:] += _EYE3
+    A_self[..., :3, :3] += _EYE3
+    A_self[..., :3, 3:] += dt * _EYE3
     A_edge = np.concatenate([-dt * D_e, -D_e], axis=-2)
     B = np.concatenate([dt * D_u, D_u], axis=-2)
-    # c = F(x, u) - A_self x - sum_j A_edge x^j - B u, exact at the point
-    pred = np.einsum("nmab,nmb->nma", A_self, xs) + np.einsum("nmab,nb->nma", B, us)
+    # c = F(x, u) - A_self x - sum_j A_edge x^j - B u, exact at the point, from the three rows of D:
+    # A x + B u = [p + dt v; v] + [dt; 1] (D_x x^i - sum_j D_e x^j + D_u u)
+    d = np.einsum("nmab,nmb->nma", D_x, xs) + np.einsum("nmab,nb->nma", D_u, us)
     if g.n_edge:
-        msg = np.einsum("neab,neb->nea", A_edge, xs[:, g.senders])
-        pred += model._aggregate(msg)
-    return A_self, A_edge, B, x_next - pred
+        d -= model._aggregate(np.einsum("neab,neb->nea", D_e, xs[:, g.senders]))
+    c = x_next.copy()
+    c[..., 3:] -= xs[..., 3:] + d
+    c[..., :3] -= xs[..., :3] + dt * (xs[..., 3:] + d)
+    return A_self, A_edge, B, c
+
+
+_EYE3 = np.eye(3)

@@ -131,7 +131,7 @@ def obstacle_rows(x_hat, obstacles, margin: float = 0.0, nodes=None) -> NodeRows
     C, d = _half_spaces(x_hat, obs, margin, nodes, stages)  # (N, m, K, nx), (N, m, K)
     K = len(obs)
     node = np.broadcast_to(np.repeat(nodes, K), (N, nodes.size * K))
-    return NodeRows(node, C.reshape(N, -1, nx), d.reshape(N, -1))
+    return NodeRows.trusted(node, C.reshape(N, -1, nx), d.reshape(N, -1))  # well-formed by construction
 
 
 def _checked(x_hat, obstacles, margin, nodes, stages):

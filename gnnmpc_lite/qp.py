@@ -255,11 +255,11 @@ class QPSolver:
             return _failed(QPStatus.NON_FINITE_DATA, n, m, t0)
         if n == 0:
             return _failed(QPStatus.SOLVER_ERROR, n, m, t0)
-        if not sp.issparse(H):
+        if not sp.issparse(H) and not getattr(qp, "convex", False):  # the condenser's H: symmetric PSD by construction
             H = np.asarray(H, float)
             if np.any(np.abs(H - H.T) > 1e-9 * max(1.0, float(np.abs(H).max()))):
                 raise ValueError("QP `H` must be symmetric (OSQP would read only its upper triangle)")
-            if not getattr(qp, "convex", False) and not _is_psd(H):  # the condenser's H is PSD by construction
+            if not _is_psd(H):
                 return _failed(QPStatus.NON_CONVEX, n, m, t0)
         P_pat, P_val = _upper_pattern(H)
         A_pat, A_val = self._c_pattern(C, getattr(qp, "C_pattern", None))

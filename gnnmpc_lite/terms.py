@@ -96,6 +96,15 @@ class NodeRows:
         for name, val in (("node", node), ("coef", coef), ("rhs", rhs)):
             object.__setattr__(self, name, val)
 
+    @classmethod
+    def trusted(cls, node, coef, rhs) -> "NodeRows":
+        """Rows from a producer that builds them well-formed (int64 ``node``, float ``coef``/``rhs`` of matching
+        shapes, no NaN): no validation, for the per-step path (e.g. :func:`~gnnmpc_lite.obstacles.obstacle_rows`)."""
+        rows = object.__new__(cls)
+        for name, val in (("node", node), ("coef", coef), ("rhs", rhs)):
+            object.__setattr__(rows, name, val)
+        return rows
+
     @property
     def horizon(self) -> int:
         """Number of stages ``N`` (rows for stages ``1..N``)."""
