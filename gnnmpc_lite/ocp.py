@@ -325,10 +325,11 @@ def rate_penalty_hessian(S, horizon: int) -> np.ndarray:
 def _rate_matrix(S, nu: int) -> np.ndarray:
     """``S`` as a checked symmetric PSD ``(nu, nu)`` matrix (a vector is its diagonal)."""
     S = as_float_array(S, "rate_penalty")
+    given = S.shape
     if S.ndim == 1:
         S = np.diag(S)
     if S.shape != (nu, nu):
-        raise ValueError(f"`rate_penalty` must have shape (nu, nu)=({nu}, {nu}) or (nu,)=({nu},), got {S.shape}")
+        raise ValueError(f"`rate_penalty` must have shape (nu, nu)=({nu}, {nu}) or (nu,)=({nu},), got {given}")
     if np.any(np.abs(S - S.T) > 1e-12 * max(1.0, np.abs(S).max())) or np.linalg.eigvalsh(S).min() < -1e-12:
         raise ValueError("`rate_penalty` must be symmetric positive semidefinite")
     return S

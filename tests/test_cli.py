@@ -35,3 +35,43 @@ def test_excitation_kinds_stay_within_the_limits():
         u = excitation_signal(kind, 0.01, lo, hi)(500, np.random.default_rng(0))
         assert u.shape == (500, 6) and u.min() >= -8 and u.max() <= 8
         assert np.abs(np.diff(u, axis=0)).max() < 1.5  # smooth: no jumps beyond a knot's slope
+
+
+def test_outputs_and_durations_are_checked_before_any_work(tmp_path, capsys, monkeypatch):
+    """An unwritable output, an unknown plot format or an infinite duration is refused (exit code 2) before the
+    simulator is even built: the plant constructor is replaced by one that fails the test if called."""
+    import gnnmpc_lite.sim.trunk as trunk
+
+    def no_work(*a, **k):
+        raise AssertionError("work started before the arguments were checked")
+
+    monkeypatch.setattr(trunk, "TrunkSim", no_work)
+    blocker = tmp_path / "a_file"
+    blocker.write_text("x")
+    cases = [
+        (["track", "--json", str(blocker / "out.json")], "cannot write"),
+        (["track", "--plot", str(tmp_path / "plot.xyz")], "must end in one of"),
+        (["track", "--csv", str(tmp_path)], "is a directory"),
+        (["track", "--seconds", "inf"], "finite number of seconds"),
+        (["track", "--seconds", "1e12"], "finite number of seconds"),
+        (["collect", "--out", str(blocker / "d.npz")], "cannot write"),
+        (["collect", "--out", str(tmp_path / "d.npz"), "--seconds", "nan"], "finite number of seconds"),
+        (["train", "--out", str(tmp_path)], "is a directory"),
+    ]
+    for argv, msg in cases:
+        assert main(argv) == 2, argv
+        assert msg in capsys.readouterr().err, argv
+    assert not (tmp_path / "d.npz").exists()
+
+
+def test_a_model_of_another_dt_is_refused_by_name(tmp_path, capsys):
+    from gnnmpc_lite.data import DEFAULT_EVAL, DEFAULT_MODEL
+    from gnnmpc_lite.io import load_model, save_model
+
+    model = load_model(DEFAULT_MODEL)
+    model.dt = 0.05
+    save_model(tmp_path / "slow.npz", model)
+    assert main(["evaluate", "--model", str(tmp_path / "slow.npz"), "--data", str(DEFAULT_EVAL)]) == 2
+    assert "dt=0.05 s but dataset" in capsys.readouterr().err
+    assert main(["track", "--model", str(tmp_path / "slow.npz"), "--seconds", "0.1"]) == 2
+    assert "dt=0.05 s but the plant steps dt=0.01 s" in capsys.readouterr().err

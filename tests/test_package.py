@@ -29,3 +29,18 @@ def test_core_import_needs_no_optional_dependency():
     out = subprocess.run([sys.executable, "-c", BLOCKER], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "ok (2, 3, 6, 6)"
+
+
+def test_every_module_imports_as_a_module_and_no_function_shadows_one():
+    import importlib
+    import pkgutil
+    import types
+
+    names = [m.name for m in pkgutil.walk_packages(gnnmpc_lite.__path__, "gnnmpc_lite.")]
+    assert {"gnnmpc_lite.condensing", "gnnmpc_lite.oracles.dense", "gnnmpc_lite.oracles.sparse"} <= set(names)
+    for name in names:
+        mod = importlib.import_module(name)
+        assert isinstance(mod, types.ModuleType), name
+        parent, _, leaf = name.rpartition(".")
+        attr = getattr(importlib.import_module(parent), leaf)
+        assert attr is mod, f"{parent}.{leaf} is {type(attr).__name__}, not the module {name}"

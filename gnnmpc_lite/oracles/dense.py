@@ -46,6 +46,14 @@ def dense_condense(lin, ocp, x0, *, return_stats: bool = False):
     H = sla.block_diag(*ocp.R)
     g = -(H @ ocp.u_ref.ravel())
     offset = 0.5 * float(ocp.u_ref.ravel() @ H @ ocp.u_ref.ravel())
+    if ocp.rate is not None:  # 1/2 sum_k ||u_k - u_{k-1}||_S^2 with u_{-1} = u_prev, as a dense difference operator
+        Dm = np.eye(n) - np.eye(n, k=-ocp.nu)  # (D u)_k = u_k - u_{k-1}; u_{-1} enters as a constant
+        Sbar = np.kron(np.eye(N), ocp.rate)
+        e0 = np.zeros(n)
+        e0[:nu] = -ocp.u_prev
+        H += Dm.T @ Sbar @ Dm
+        g += Dm.T @ Sbar @ e0
+        offset += 0.5 * float(e0 @ Sbar @ e0)
     C_rows, l_rows, u_rows = [np.eye(n)], [np.tile(ocp.u_min, N)], [np.tile(ocp.u_max, N)]
     Gamma = np.zeros((nX, n))
     w = x0.ravel().copy()
@@ -57,6 +65,13 @@ def dense_condense(lin, ocp, x0, *, return_stats: bool = False):
         g += QG.T @ e
         offset += 0.5 * float(e @ Qk @ e)
         stats.add("hessian", 2 * nX * nX * n + 2 * n * nX * n)
+        if ocp.cost_terms is not None:  # 1/2 ||L_bar x_k - t_k||^2 with L_bar block-diagonal over the nodes
+            Lk = sla.block_diag(*ocp.cost_terms.L[k])
+            r = Lk @ w - ocp.cost_terms.t[k].ravel()
+            LG = Lk @ Gamma
+            H += LG.T @ LG
+            g += LG.T @ r
+            offset += 0.5 * float(r @ r)
         for con in ocp.state_constraints:
             if (con.stages is None and k >= 1) or (con.stages is not None and k in con.stages):
                 Cbig = np.zeros((con.C.shape[0], nX))
@@ -65,6 +80,15 @@ def dense_condense(lin, ocp, x0, *, return_stats: bool = False):
                 l_rows.append(np.full(con.C.shape[0], -np.inf))
                 u_rows.append(con.d - Cbig @ w)
                 stats.add("constraints", 2 * con.C.shape[0] * nX * (n + 1))
+        if ocp.node_rows is not None and k >= 1:
+            rows = ocp.node_rows
+            Cbig = np.zeros((rows.n_rows, nX))
+            for a in range(rows.n_rows):
+                i = rows.node[k - 1, a]
+                Cbig[a, i * nx:(i + 1) * nx] = rows.coef[k - 1, a]
+            C_rows.append(Cbig @ Gamma)
+            l_rows.append(np.full(rows.n_rows, -np.inf))
+            u_rows.append(rows.rhs[k - 1] - Cbig @ w)
         if k == N:
             break
         A = lin.sparse_A(k).toarray()

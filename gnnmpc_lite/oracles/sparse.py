@@ -85,9 +85,19 @@ def sparse_qp(lin, ocp, x0) -> SparseQP:
     nX = M * nx
     n_x, n_u = (N + 1) * nX, N * nu
     Qbar = [sp.block_diag(list(ocp.Q[k]), format="csc") for k in range(N + 1)]
-    H = sp.block_diag(Qbar + [sp.csc_matrix(r) for r in ocp.R], format="csc")
-    g = np.concatenate([-(Qbar[k] @ ocp.x_ref[k].ravel()) for k in range(N + 1)]
-                       + [-(ocp.R[k] @ ocp.u_ref[k]) for k in range(N)])
+    qx = [-(Qbar[k] @ ocp.x_ref[k].ravel()) for k in range(N + 1)]
+    if ocp.cost_terms is not None:  # + L^T L on the state blocks, - L^T t in the linear term
+        Lbar = [sp.block_diag(list(ocp.cost_terms.L[k]), format="csc") for k in range(N + 1)]
+        Qbar = [Qbar[k] + Lbar[k].T @ Lbar[k] for k in range(N + 1)]
+        qx = [qx[k] - Lbar[k].T @ ocp.cost_terms.t[k].ravel() for k in range(N + 1)]
+    Ru = sp.block_diag([sp.csc_matrix(r) for r in ocp.R], format="csc")
+    qu = np.concatenate([-(ocp.R[k] @ ocp.u_ref[k]) for k in range(N)])
+    if ocp.rate is not None:  # + D^T S_bar D, - S u_prev on u_0
+        D = sp.eye(N * nu) - sp.eye(N * nu, k=-nu)
+        Ru = Ru + D.T @ sp.kron(sp.eye(N), ocp.rate) @ D
+        qu[:nu] -= ocp.rate @ ocp.u_prev
+    H = sp.block_diag(Qbar + [Ru], format="csc")
+    g = np.concatenate(qx + [qu])
     # dynamics: block row k+1 reads  A_k x_k - x_{k+1} + B_k u_k = -c_k ; block row 0 reads -x_0 = -x_init
     Ax = _shift_down([lin.sparse_A(k) for k in range(N)], nX) - sp.eye(n_x, format="csr")
     Bu = sp.vstack([sp.csr_matrix((nX, n_u)), sp.block_diag([lin.sparse_B(k) for k in range(N)], format="csr")])
@@ -104,6 +114,15 @@ def sparse_qp(lin, ocp, x0) -> SparseQP:
                 rows.append(r.tocsr())
                 lo_s.append(np.full(con.C.shape[0], -np.inf))
                 up_s.append(con.d)
+        if ocp.node_rows is not None:
+            nr = ocp.node_rows
+            r = sp.lil_matrix((nr.n_rows, n_x + n_u))
+            for a in range(nr.n_rows):
+                start = k * nX + nr.node[k - 1, a] * nx
+                r[a, start:start + nx] = nr.coef[k - 1, a]
+            rows.append(r.tocsr())
+            lo_s.append(np.full(nr.n_rows, -np.inf))
+            up_s.append(nr.rhs[k - 1])
     C = sp.vstack([Aeq, Ain] + rows, format="csc")
     lo = np.concatenate([leq, np.tile(ocp.u_min, N)] + lo_s)
     up = np.concatenate([leq, np.tile(ocp.u_max, N)] + up_s)
