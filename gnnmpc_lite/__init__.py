@@ -5,7 +5,9 @@ the hardware interface (``pyserial``) and plotting (``matplotlib``) are imported
 """
 
 from ._checks import NonFiniteError
-from .condensing import CondensedQP, Condenser, CondenseStats, CPattern, condense, expand
+from .condensing import Condenser, condense
+from .linear import expand
+from .qpdata import CondensedQP, CondenseStats, CPattern
 from .gnn import GNNConfig, GNNDynamics, Normalization
 from .graph import Graph, chain
 from .hardware import DynamixelBus, SimInputPlant, TrunkRobot, hil_trunk, open_bus

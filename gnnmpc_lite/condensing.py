@@ -49,93 +49,16 @@ nodes that reach no weighted or constrained node before the horizon ends are not
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-
 import numpy as np
 
 from ._checks import as_float_array
 from .graph import Graph
-from .linear import LinearGraphDynamics
+from .linear import LinearGraphDynamics, expand
 from .ocp import OCP, rate_penalty_hessian
+from .qpdata import CondensedQP, CondenseStats, CPattern
 from .terms import CostTerms, NodeRows
 
-__all__ = ["CPattern", "CondenseStats", "CondensedQP", "Condenser", "condense", "expand"]
-
-
-@dataclass(frozen=True, eq=False)
-class CPattern:
-    """Fixed CSC sparsity of a condensed ``C`` (built once by :class:`Condenser`; compared by identity).
-
-    ``indptr (n+1,)``, ``indices (nnz,)`` as in CSC; ``rows, cols (nnz,)`` pick the values ``C[rows, cols]``
-    in that order. Input-bound row ``j`` holds column ``j``; a node row of stage ``k`` holds columns
-    ``0 .. k nu - 1`` (causality), explicit zeros included.
-    """
-
-    indptr: np.ndarray
-    indices: np.ndarray
-    rows: np.ndarray
-    cols: np.ndarray
-    shape: tuple
-
-
-@dataclass(frozen=True, eq=False)
-class CondensedQP:
-    r"""The QP :math:`\min \tfrac12 u^\top H u + g^\top u + \text{offset}` s.t. :math:`l \le C u \le u`.
-
-    Parameters
-    ----------
-    H : ndarray, shape (N nu, N nu)
-        Symmetric positive semidefinite Hessian.
-    g : ndarray, shape (N nu,)
-        Linear term.
-    C : ndarray, shape (n_c, N nu)
-        Constraint matrix: ``N nu`` input-bound rows, then node-constraint rows (see the module docstring).
-    l, u : ndarray, shape (n_c,)
-        Bounds (``-inf``/``+inf`` allowed).
-    offset : float
-        Constant of the cost, so that the QP objective equals the OCP cost.
-    C_pattern : CPattern, optional
-        The fixed sparsity of ``C`` (set by :class:`Condenser`), so the QP layer never rescans ``C``.
-    convex : bool
-        ``True`` when ``H`` is positive semidefinite by construction (the condenser's sums of Gram matrices
-        with the OCP's validated PSD weights), so the QP layer skips its convexity check.
-    """
-
-    H: np.ndarray
-    g: np.ndarray
-    C: np.ndarray
-    l: np.ndarray
-    u: np.ndarray
-    offset: float = 0.0
-    C_pattern: CPattern | None = None
-    convex: bool = False
-
-    @property
-    def n_var(self) -> int:
-        """Number of decision variables ``N nu``."""
-        return self.g.shape[0]
-
-    def objective(self, z) -> float:
-        r""":math:`\tfrac12 z^\top H z + g^\top z + \text{offset}` for ``z`` of shape (N nu,)."""
-        z = as_float_array(z, "z", (self.n_var,))
-        return float(0.5 * z @ self.H @ z + self.g @ z + self.offset)
-
-
-@dataclass
-class CondenseStats:
-    """Flops of every matrix product the condenser performed (an explicit count, not a timing).
-
-    A batched product ``(b, m, k) @ (b, k, n)`` counts ``2 b m k n``; the symmetric rank-k update
-    ``F^T F`` with ``F`` of shape ``(k, n)`` counts ``n (n + 1) k`` (one triangle, as BLAS ``dsyrk`` does);
-    an elementwise scaling counts one flop per entry.
-    """
-
-    flops: int = 0
-    parts: dict = field(default_factory=dict)
-
-    def add(self, part: str, n: int) -> None:
-        self.flops += int(n)
-        self.parts[part] = self.parts.get(part, 0) + int(n)
+__all__ = ["CondensedQP", "Condenser", "condense", "expand"]  # CondensedQP and expand re-exported
 
 
 _STACK_ROWS = 512  # up to this many cost rows over all stages, H comes from one rank-k update at the end
@@ -525,34 +448,3 @@ def _c_pattern(N: int, nu: int, counts) -> CPattern:
     rows, cols = np.concatenate(rows).astype(np.int64), np.concatenate(cols).astype(np.int64)
     indptr = np.concatenate([[0], np.cumsum([r.size for r in np.split(rows, np.flatnonzero(np.diff(cols)) + 1)])])
     return CPattern(indptr=indptr.astype(np.int64), indices=rows, rows=rows, cols=cols, shape=(int(starts[-1]), n))
-
-
-def expand(lin, x0, U) -> np.ndarray:
-    r"""State trajectory of the linear model under the inputs ``U``:
-    :math:`x^i_{k+1} = A^{ii}_k x^i_k + \sum_{j} A^{ij}_k x^j_k + B^i_k u_k + c^i_k`.
-
-    Parameters
-    ----------
-    lin : LinearGraphDynamics
-    x0 : array_like, shape (M, nx)
-    U : array_like, shape (N, nu) or (N nu,)
-        The inputs, e.g. the condensed QP's solution in the stacking order ``(u_0, ..., u_{N-1})``.
-
-    Returns
-    -------
-    ndarray, shape (N+1, M, nx)
-    """
-    if not isinstance(lin, LinearGraphDynamics):
-        raise TypeError(f"`lin` must be a LinearGraphDynamics, got {type(lin).__name__}")
-    N, M, nx, nu = lin.horizon, lin.n_node, lin.nx, lin.nu
-    x0 = as_float_array(x0, "x0", (M, nx))
-    U = as_float_array(U, "U")
-    if U.shape == (N * nu,):
-        U = U.reshape(N, nu)
-    if U.shape != (N, nu):
-        raise ValueError(f"`U` must have shape (N, nu)=({N}, {nu}) or ({N * nu},), got {U.shape}")
-    X = np.empty((N + 1, M, nx))
-    X[0] = x0
-    for k in range(N):
-        X[k + 1] = lin.step(k, X[k], U[k])
-    return X

@@ -41,6 +41,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ._checks import as_float_array, as_int
+from .gnn_config import NX, GNNConfig, Normalization
 from .gnn_jacobian import jacobian_blocks
 from .graph import Graph
 from .linear import LinearGraphDynamics
@@ -48,78 +49,6 @@ from .mlp import MLP
 
 __all__ = ["GNNConfig", "GNNDynamics", "Normalization"]
 
-NX = 6  # node state [p (3), v (3)]
-
-
-@dataclass(frozen=True)
-class GNNConfig:
-    """Architecture of the two MLPs.
-
-    Parameters
-    ----------
-    psi_hidden : tuple of int
-        Hidden widths of the edge network :math:`\\psi` (default ``(64, 64)``).
-    msg_dim : int
-        Message size, the output width of :math:`\\psi` (default 32).
-    phi_hidden : tuple of int
-        Hidden widths of the node network :math:`\\phi` (default ``(128, 128, 128)``).
-
-    The default is sized for the trunk on a laptop CPU; :meth:`paper_hardware` is the paper's hardware model.
-    """
-
-    psi_hidden: tuple = (64, 64)
-    msg_dim: int = 32
-    phi_hidden: tuple = (128, 128, 128)
-
-    def __post_init__(self):
-        for name in ("psi_hidden", "phi_hidden"):
-            widths = getattr(self, name)
-            if not isinstance(widths, (tuple, list)) or not all(
-                isinstance(w, (int, np.integer)) and not isinstance(w, bool) and w > 0 for w in widths
-            ):
-                raise ValueError(f"`{name}` must be a tuple of positive ints, got {widths!r}")
-            object.__setattr__(self, name, tuple(int(w) for w in widths))
-        if not isinstance(self.msg_dim, (int, np.integer)) or isinstance(self.msg_dim, bool) or self.msg_dim < 1:
-            raise ValueError(f"`msg_dim` must be a positive int, got {self.msg_dim!r}")
-
-    @classmethod
-    def paper_hardware(cls) -> "GNNConfig":
-        """The paper's hardware model: psi 4 x 50 hidden, phi 8 x 250 hidden (message size 50)."""
-        return cls(psi_hidden=(50,) * 4, msg_dim=50, phi_hidden=(250,) * 8)
-
-
-@dataclass
-class Normalization:
-    """Affine feature scalings (identity by default); ``std`` entries must be positive.
-
-    Shapes: ``x_mean, x_std, e_mean, e_std (6,)``, ``u_mean, u_std (nu,)``, ``dv_mean, dv_std (3,)``.
-    """
-
-    x_mean: np.ndarray
-    x_std: np.ndarray
-    e_mean: np.ndarray
-    e_std: np.ndarray
-    u_mean: np.ndarray
-    u_std: np.ndarray
-    dv_mean: np.ndarray
-    dv_std: np.ndarray
-
-    FIELDS = ("x_mean", "x_std", "e_mean", "e_std", "u_mean", "u_std", "dv_mean", "dv_std")
-
-    @classmethod
-    def identity(cls, nu: int) -> "Normalization":
-        """Zero means and unit scales for ``nu`` inputs (the untrained model's normalisation)."""
-        z6, z3, zu = np.zeros(NX), np.zeros(3), np.zeros(nu)
-        return cls(z6, z6 + 1, z6.copy(), z6 + 1, zu, zu + 1, z3, z3 + 1)
-
-    def validate(self, nu: int) -> None:
-        """Check shapes ``(6,)``, ``(nu,)``, ``(3,)`` and positive scales, converting to float arrays in place."""
-        dims = {"x": NX, "e": NX, "u": nu, "dv": 3}
-        for name in self.FIELDS:
-            arr = as_float_array(getattr(self, name), f"normalization.{name}", (dims[name.split("_")[0]],))
-            if name.endswith("std") and np.any(arr <= 0):
-                raise ValueError(f"`normalization.{name}` must be positive, got {arr}")
-            setattr(self, name, arr)
 
 
 _PARAMETERS = ("psi", "phi", "norm", "dt", "graph")  # assigning any of these drops the folded networks

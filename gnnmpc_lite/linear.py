@@ -21,7 +21,7 @@ import scipy.sparse as sp
 from ._checks import as_float_array
 from .graph import Graph
 
-__all__ = ["LinearGraphDynamics"]
+__all__ = ["LinearGraphDynamics", "expand"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -130,3 +130,34 @@ class LinearGraphDynamics:
         """The stacked input matrix :math:`B_k` as a sparse ``(M nx, nu)`` array."""
         k = self._stage(k)
         return sp.csr_array(self.B[k].reshape(self.n_node * self.nx, self.nu))
+
+
+def expand(lin, x0, U) -> np.ndarray:
+    r"""State trajectory of the linear model under the inputs ``U``:
+    :math:`x^i_{k+1} = A^{ii}_k x^i_k + \sum_{j} A^{ij}_k x^j_k + B^i_k u_k + c^i_k`.
+
+    Parameters
+    ----------
+    lin : LinearGraphDynamics
+    x0 : array_like, shape (M, nx)
+    U : array_like, shape (N, nu) or (N nu,)
+        The inputs, e.g. the condensed QP's solution in the stacking order ``(u_0, ..., u_{N-1})``.
+
+    Returns
+    -------
+    ndarray, shape (N+1, M, nx)
+    """
+    if not isinstance(lin, LinearGraphDynamics):
+        raise TypeError(f"`lin` must be a LinearGraphDynamics, got {type(lin).__name__}")
+    N, M, nx, nu = lin.horizon, lin.n_node, lin.nx, lin.nu
+    x0 = as_float_array(x0, "x0", (M, nx))
+    U = as_float_array(U, "U")
+    if U.shape == (N * nu,):
+        U = U.reshape(N, nu)
+    if U.shape != (N, nu):
+        raise ValueError(f"`U` must have shape (N, nu)=({N}, {nu}) or ({N * nu},), got {U.shape}")
+    X = np.empty((N + 1, M, nx))
+    X[0] = x0
+    for k in range(N):
+        X[k + 1] = lin.step(k, X[k], U[k])
+    return X

@@ -200,7 +200,7 @@ class QPSolver:
     Examples
     --------
     >>> import numpy as np
-    >>> from gnnmpc_lite.condensing import CondensedQP
+    >>> from gnnmpc_lite.qpdata import CondensedQP
     >>> qp = CondensedQP(H=np.eye(2), g=np.array([-1.0, 0.0]), C=np.eye(2), l=-np.ones(2), u=0.5 * np.ones(2))
     >>> res = QPSolver().solve(qp)
     >>> res.status == "solved", np.round(res.x, 3).tolist()
