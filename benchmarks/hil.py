@@ -1,6 +1,6 @@
 """Closed-loop GNN-MPC through the hardware chain vs the same controller on the simulator directly.
 
-Run ``python benchmarks/hil.py`` (``--quick``: 4 s of tracking instead of two periods; ``--model PATH``;
+Run ``python -m benchmarks.hil`` (``--quick``: 4 s of tracking instead of two periods; ``--model PATH``;
 ``--json PATH`` writes every summary; ``--plot PATH`` draws reference vs direct vs HIL end-effector paths).
 
 The chain is ``TrunkRobot -> DynamixelBus -> Protocol 2.0 bytes -> FakeSerialPort -> 6 FakeXM540 ->

@@ -1,6 +1,6 @@
 """Benchmark GNNDynamics.linearize: median time and achieved GFLOP/s at N = 20 for growing M.
 
-Run ``python benchmarks/linearize.py`` (``--quick`` for a short run). Flops are counted from the layer sizes
+Run ``python -m benchmarks.linearize`` (``--quick`` for a short run). Flops are counted from the layer sizes
 (:meth:`GNNDynamics.linearize_flops`); the dgemm rate measured in the same run is the ceiling.
 """
 

@@ -1,6 +1,6 @@
 """Full-body obstacle avoidance on the simulated trunk: the same circle with and without the sphere constraints.
 
-Run ``python benchmarks/obstacles.py`` (``--quick``: half a circle, ``--model PATH``, ``--json PATH``).
+Run ``python -m benchmarks.obstacles`` (``--quick``: half a circle, ``--model PATH``, ``--json PATH``).
 
 Case: circle of radius 40 mm, period 10 s (two periods, 2 s settle) with a sphere of radius 12 mm centred on
 the end effector's path a quarter period in (visual only in MuJoCo, ``obstacle_contact=False``, so the figure

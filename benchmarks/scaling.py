@@ -6,7 +6,7 @@ of: ``GNNDynamics.linearize``, the local condenser, the OSQP solve of the conden
 solver, i.e. the value-update path of the MPC loop), dense full-state condensing and the uncondensed sparse QP
 (build + solve with the same solver settings); the last two only while a single run stays under the budget.
 
-Run ``python benchmarks/scaling.py`` or ``gnnmpc-lite bench scaling`` (``--quick`` for a short run,
+Run ``python -m benchmarks.scaling`` or ``gnnmpc-lite bench scaling`` (``--quick`` for a short run,
 ``--csv PATH``, ``--plot PATH``).
 """
 

@@ -1,6 +1,6 @@
 """Closed-loop GNN-MPC tracking on the simulated trunk: the issue's main cases and the robustness runs.
 
-Run ``python benchmarks/tracking.py`` (or ``gnnmpc-lite bench tracking``); ``--quick`` runs 4 s per case,
+Run ``python -m benchmarks.tracking`` (or ``gnnmpc-lite bench tracking``); ``--quick`` runs 4 s per case,
 ``--model PATH`` picks the model (default ``data/trunk_gnn.npz``), ``--json PATH`` writes every summary.
 
 Cases (horizon N = 20 at 100 Hz, :data:`gnnmpc_lite.tracking.TRUNK_TUNING`, 2 s settle, then two periods):

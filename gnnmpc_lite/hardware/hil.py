@@ -13,7 +13,7 @@ pair, so its offset :math:`\Delta\theta_j` from the rest angle contracts one ten
 
 and motor ``j`` drives simulator input ``j`` (``TrunkSim`` order ``a_1x, a_1y, a_2x, ...``). By default
 :math:`r_j = a_{\max} / \theta_{\max,j}`: each motor's degree limit (51, 81, 31, 81, 31, 51 deg) lands exactly on
-the simulator's input limit (10 mm), giving radii of 11.2, 7.1, 18.5, 7.1, 18.5 and 11.2 mm, so no input the robot
+the simulator's input limit (8 mm), giving radii of 8.99, 5.66, 14.79, 5.66, 14.79 and 8.99 mm, so no input the robot
 accepts is clipped by the simulator and the two bound boxes are the same set.
 
 Time. The bridge listens to the shared :class:`~gnnmpc_lite.hardware.fake.VirtualClock`: whenever it passes a
