@@ -1,6 +1,6 @@
 """Trunk family: first compile vs. cached ``.mjb`` load, and one MuJoCo substep, per member size.
 
-Usage: ``python benchmarks/family_cache.py [--sizes 10 100 300 1000] [--fresh]``. ``--fresh`` compiles into a
+Usage: ``python -m benchmarks.family_cache [--sizes 10 100 300 1000] [--fresh]``. ``--fresh`` compiles into a
 temporary cache folder (so the first-compile time is measured even if the user cache holds the model); without
 it the user cache is used (and filled). Loads and substeps are medians; the dgemm rate is printed beside them.
 """
@@ -12,7 +12,7 @@ import os
 import tempfile
 import time
 
-from _timing import dgemm_gflops, median_time
+from benchmarks._timing import dgemm_gflops, median_time
 
 
 def main(argv=None):

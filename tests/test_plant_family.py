@@ -39,7 +39,8 @@ def test_family_geometry_segments_and_keys():
         TrunkParams(segment_ends=(3, 2, 4))
 
 
-def test_cached_model_loads_equal_to_the_compiled_one(cache):
+def test_cached_model_loads_equal_to_the_compiled_one(cache, monkeypatch):
+    monkeypatch.chdir(cache.parent)  # MuJoCo logs the damaged binary below to MUJOCO_LOG.TXT in the cwd
     p = family_params(7)
     path = cached_path(p)
     assert not path.exists()
