@@ -282,11 +282,12 @@ def plot(rows, path=None):
     for ax, mode in zip(axes, MODES):
         mine = sorted((r for r in rows if r["mode"] == mode), key=lambda r: r["M"])
         M = np.array([r["M"] for r in mine], float)
-        for (name, _), style in zip(STAGES, ("o-", "s-", "^-", "v-", "k*-")):
+        for (name, _), style, color in zip(STAGES, ("o-", "s-", "^-", "v-", "*-"), ("C0", "C1", "C2", "C3", "k")):
             y = np.array([r[f"{name}_ms"] for r in mine])
-            ok = y > 0
+            ok = y > 0  # full mode's rollout is inside its linearize
             if ok.any():
-                ax.loglog(M[ok], y[ok], style, ms=4, label=name)
+                ax.loglog(M[ok], y[ok], style, color=color, ms=4,
+                          label=name + (" (incl. rollout)" if name == "linearize" and mode == "full" else ""))
         if mode == "frozen":
             gen = np.array([r["generic_ms"] for r in mine])
             ax.loglog(M, gen, "^:", color="C2", alpha=0.6, ms=3, label="generic condense (same problem, CPU)")
@@ -295,8 +296,9 @@ def plot(rows, path=None):
         ax.set_title(f"{mode} sensitivities" + (" (Toeplitz condensing)" if mode == "frozen" else ""))
         ax.set_xlabel("number of nodes M")
         ax.grid(True, which="both", alpha=0.3)
-    axes[0].set_ylabel("median time per control step [ms]")
-    axes[0].legend(fontsize=7)
+    axes[0].set_ylabel("median wall time per control step [ms]")
+    for ax in axes:
+        ax.legend(fontsize=7)
     fig.tight_layout()
     if path is not None:
         from gnnmpc_lite.io import atomic_open
