@@ -4,8 +4,8 @@ For every M: the trunk-family member with M discs, every disc a node (``gnnmpc_l
 MuJoCo, ``.mjb``-cached), the shipped GNN moved onto ``chain(M)`` (it is size-agnostic), N = 20 at 100 Hz,
 :data:`gnnmpc_lite.tracking.TRUNK_TUNING` plus every node's velocity lightly weighted (``q_vel_total / M`` each)
 and a box on the end effector's position (``radius + 15 mm`` around its rest, the paper's state constraint).
-The end effector follows a circle (radius 20 mm, or 0.3 of the length of the shorter members; period 4 s); ``settle`` control steps, then ``steps`` timed
-ones. Both modes run on the same problem: ``sensitivities="frozen"`` (one stage of Jacobians, Toeplitz
+The end effector follows a circle (radius 20 mm, or 0.3 of the length of the shorter members; period 4 s);
+``settle`` control steps, then ``steps`` timed ones. Both modes run on the same problem: ``sensitivities="frozen"`` (one stage of Jacobians, Toeplitz
 condensing) and ``"full"`` (every stage linearized, generic condenser).
 
 Recorded per (M, mode): median and p95 of each stage of the controller (rollout, linearize, condense, QP,
@@ -203,7 +203,8 @@ def print_table(rows, gflops: float | None = None) -> None:
     print("condensing the frozen run's last problem (thread CPU, ms): Toeplitz vs generic")
     for r in rows:
         if r["mode"] == "frozen":
-            print(f"{r['M']:>5} {r['toeplitz_ms']:>9.3f} {r['generic_ms']:>9.3f}  {r['generic_ms'] / r['toeplitz_ms']:>6.1f}x")
+            ratio = r["generic_ms"] / r["toeplitz_ms"]
+            print(f"{r['M']:>5} {r['toeplitz_ms']:>9.3f} {r['generic_ms']:>9.3f}  {ratio:>6.1f}x")
     if gflops:
         print(f"dgemm on this machine during the run: {gflops:.1f} GFLOP/s")
 

@@ -53,7 +53,7 @@ PROPORTIONAL_RTOL = 1e-13
 
 
 class _Rows:
-    r"""The weighted rows of one group: :math:`F^\top = ([P_0 \dots P_{K-1}])^\top S^\top` and :math:`S e_k`, set up once.
+    r"""The weighted rows of one group, set up once: :math:`F^\top = [P_0 \dots P_{K-1}]^\top S^\top` and :math:`S e_k`.
 
     Diagonal weights keep only the nonzero (node, coordinate) rows with their square-root weights; full
     weights keep the factor :math:`S^i` of every weighted node.

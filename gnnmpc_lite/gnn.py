@@ -42,7 +42,7 @@ import numpy as np
 
 from ._checks import as_float_array, as_int
 from .gnn_config import NX, GNNConfig, Normalization
-from .gnn_jacobian import jacobian_blocks
+from .gnn_jacobian import frozen_blocks, jacobian_blocks
 from .graph import Graph
 from .linear import LinearGraphDynamics
 from .mlp import MLP
@@ -371,43 +371,30 @@ class GNNDynamics:
         return xs, jacobian_blocks(self, xs[:-1], us, acts=stacked, x_next=xs[1:])
 
     def linearize_frozen(self, xs, us) -> LinearGraphDynamics:
-        r"""Frozen sensitivities: one stage of Jacobians at :math:`(\hat x_0, \hat u_0)`, offsets from the whole nominal.
+        r"""Frozen sensitivities (RTI): Jacobians of stage 0 only, offsets that keep the whole nonlinear nominal.
 
-        The time-invariant model (frozen-sensitivity RTI, :mod:`gnnmpc_lite.condensing_toeplitz`)
-
-        .. math::
-
-            x_{k+1} \approx A x_k + B u_k + c_k, \qquad A, B = \partial F / \partial (x, u)
-            \big|_{(\hat x_0, \hat u_0)}, \qquad c_k = \hat x_{k+1} - A \hat x_k - B \hat u_k ,
-
-        so the prediction at the nominal inputs stays the nonlinear rollout (:math:`\hat x_{k+1}` exactly) and
-        only the sensitivities are frozen. The Jacobians cost one stage of :meth:`linearize` (``1/N``); the
-        offsets one sparse product per stage.
+        :math:`x_{k+1} \approx A x_k + B u_k + c_k` with :math:`A, B = \partial F / \partial (x, u)` at
+        :math:`(\hat x_0, \hat u_0)` (one stage of :meth:`linearize`: cost ``1/N``) and
+        :math:`c_k = \hat x_{k+1} - A \hat x_k - B \hat u_k`, so the prediction at the nominal inputs is the
+        rollout itself (:mod:`gnnmpc_lite.condensing_toeplitz` condenses it).
 
         Parameters
         ----------
         xs : array_like, shape (N+1, M, 6)
-            Nominal rollout :math:`\hat x_0, \dots, \hat x_N` (e.g. ``rollout(x0, us)``).
+            Nominal rollout (e.g. ``rollout(x0, us)``).
         us : array_like, shape (N, nu)
-            Nominal inputs.
 
         Returns
         -------
         LinearGraphDynamics
-            Time-invariant form (``time_invariant=True``): ``A_self[0] (M, 6, 6)``, ``A_edge[0] (E, 6, 6)``,
-            ``B[0] (M, 6, nu)`` equal to ``linearize(xs[:1], us[:1])``, and ``c (N, M, 6)``.
+            Time-invariant form: ``A_self[0] (M, 6, 6)``, ``A_edge[0] (E, 6, 6)``, ``B[0] (M, 6, nu)``,
+            ``c (N, M, 6)``.
         """
         xs = as_float_array(xs, "xs", (None, self.graph.n_node, NX))
         us = as_float_array(us, "us", (xs.shape[0] - 1, self.nu))
         if us.shape[0] == 0:
             raise ValueError("`us` must hold at least one stage, got shape (0, nu)")
-        one = jacobian_blocks(self, xs[:1], us[:1])
-        A_self, A_edge, B = one.A_self[0], one.A_edge[0], one.B[0]
-        g = self.graph
-        pred = np.einsum("mab,kmb->kma", A_self, xs[:-1]) + np.einsum("mab,kb->kma", B, us)
-        if g.n_edge:
-            pred += self._aggregate(np.einsum("eab,keb->kea", A_edge, xs[:-1, g.senders]))
-        return LinearGraphDynamics.stationary(A_self, A_edge, B, xs[1:] - pred, g)
+        return frozen_blocks(self, xs, us)
 
     def linearize_flops(self, horizon: int) -> int:
         """Flops of :meth:`linearize` for ``horizon`` stages counted from the layer sizes.

@@ -24,7 +24,7 @@ import numpy as np
 
 from .linear import LinearGraphDynamics
 
-__all__ = ["jacobian_blocks"]
+__all__ = ["frozen_blocks", "jacobian_blocks"]
 
 NX = 6
 BLOCK_NODES = 1024  # node-stages per block of the reverse passes (cache-sized temporaries)
@@ -53,6 +53,18 @@ def jacobian_blocks(model, xs, us, acts=None, x_next=None) -> LinearGraphDynamic
             nxt = x_next[sl]
         A_self[sl], A_edge[sl], B[sl], c[sl] = _block(model, xs[sl], us[sl], block_acts, nxt)
     return LinearGraphDynamics(A_self=A_self, A_edge=A_edge, B=B, c=c, graph=model.graph)
+
+
+def frozen_blocks(model, xs, us) -> LinearGraphDynamics:
+    r"""Time-invariant blocks at stage 0 of trusted ``xs (N+1, M, 6)``, ``us (N, nu)``, with
+    :math:`c_k = \hat x_{k+1} - A \hat x_k - B \hat u_k` for every ``k`` (``GNNDynamics.linearize_frozen``)."""
+    one = jacobian_blocks(model, xs[:1], us[:1])
+    A_self, A_edge, B = one.A_self[0], one.A_edge[0], one.B[0]
+    g = model.graph
+    pred = np.einsum("mab,kmb->kma", A_self, xs[:-1]) + np.einsum("mab,kb->kma", B, us)
+    if g.n_edge:
+        pred += model._aggregate(np.einsum("eab,keb->kea", A_edge, xs[:-1, g.senders]))
+    return LinearGraphDynamics.stationary(A_self, A_edge, B, xs[1:] - pred, g)
 
 
 def _block(model, xs, us, acts, x_next):

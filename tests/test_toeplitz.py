@@ -134,8 +134,9 @@ def test_objective_and_rows_equal_ocp_along_rollout():
         static = ocp.constraint_rows()
         per_stage = []
         for k in range(1, N + 1):
-            node, coef, rhs = (np.concatenate([static[k][0], rows.node[k - 1]]),
-                               np.vstack([static[k][1], rows.coef[k - 1]]), np.concatenate([static[k][2], rows.rhs[k - 1]]))
+            node = np.concatenate([static[k][0], rows.node[k - 1]])
+            coef = np.vstack([static[k][1], rows.coef[k - 1]])
+            rhs = np.concatenate([static[k][2], rows.rhs[k - 1]])
             per_stage.append(np.einsum("rb,rb->r", coef, X[k, node]) - rhs)
         want_rows = np.concatenate(per_stage)
         got = qp.C[N * nu:] @ U.ravel() - qp.u[N * nu:]
