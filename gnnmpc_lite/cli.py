@@ -243,7 +243,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("bench", help="run a benchmark script from benchmarks/")
     p.add_argument("which", nargs="?", default="scaling",
-                   choices=("scaling", "linearize", "tracking", "hil", "obstacles", "step"),
+                   choices=("scaling", "linearize", "tracking", "hil", "obstacles", "step", "family_cache"),
                    help="which benchmark (benchmarks/NAME.py)")
     p.add_argument("rest", nargs=argparse.REMAINDER, help="arguments passed to the script (e.g. --quick)")
     p.set_defaults(func=cmd_bench)
