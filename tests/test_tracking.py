@@ -138,8 +138,8 @@ def test_trunk_closed_loop_tracks_a_circle():
     s = res.summary()
     assert np.all(np.isfinite(res.u)) and np.all(np.abs(res.u) <= plant.u_max)
     assert s["qp_failures"] == 0
-    # generous: the 3 mm target on a smaller, faster circle (measured ~0.3 mm; benchmarks/tracking.py)
-    assert s["mean_error_mm"] < 3.0 and s["max_error_mm"] < 10.0, s
+    # within a factor of two of the README's figure for this case (0.31 mm mean, 0.44 mm max)
+    assert s["mean_error_mm"] < 2 * 0.31 and s["max_error_mm"] < 2 * 0.44, s
 
 
 @needs_model
