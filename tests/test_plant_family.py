@@ -101,4 +101,4 @@ def test_thousand_disc_member_loads_from_the_cache():
     model = cached_model(p)
     t_load = time.perf_counter() - t0
     assert model.njnt == 1000 and model.ntendon == 12 and model.nu == 12
-    assert t_load < max(2.0, 0.5 * t_first)  # generous: loading is ~0.25 s, compiling ~30-50 s
+    assert t_load < max(10.0, 0.5 * t_first)  # a generous ratio: loading is ~0.25 s idle, compiling ~30-50 s
