@@ -1,8 +1,8 @@
 """Scalability in closed loop, M = 1 to 1000 nodes, frozen vs full sensitivities (issue 13; the paper's figure).
 
 For every M: the trunk-family member with M discs, every disc a node (``gnnmpc_lite.sim.family.trunk_family``,
-MuJoCo, ``.mjb``-cached), the shipped GNN moved onto ``chain(M)`` (it is size-agnostic), N = 20 at 100 Hz,
-:data:`gnnmpc_lite.tracking.TRUNK_TUNING` plus every node's velocity lightly weighted (``q_vel_total / M`` each)
+MuJoCo, ``.mjb``-cached), the shipped GNN (or ``--model``) moved onto ``chain(M)`` (it is size-agnostic), N = 20
+at 100 Hz, :data:`gnnmpc_lite.tracking.TRUNK_TUNING` plus every node's velocity lightly weighted (``q_vel_total / M`` each)
 and a box on the end effector's position (``radius + 15 mm`` around its rest, the paper's state constraint).
 The end effector follows a circle (radius 20 mm, or 0.3 of the length of the shorter members; period 4 s);
 ``settle`` control steps, then ``steps`` timed ones. Both modes run on the same problem: ``sensitivities="frozen"`` (one stage of Jacobians, Toeplitz
@@ -65,7 +65,8 @@ class ModelPlant:
 
 
 def transferred_model(M: int, path=None):
-    """The shipped GNN (trained on the 4-node trunk) on ``chain(M)``: the same weights on another graph."""
+    """The GNN of ``path`` (default the shipped one, trained on the 4-node trunk) on ``chain(M)``: the same
+    weights on another graph."""
     from gnnmpc_lite.data import DEFAULT_MODEL
     from gnnmpc_lite.gnn import GNNDynamics
     from gnnmpc_lite.graph import chain
@@ -158,13 +159,13 @@ def run_size(M: int, mode: str, steps: int, settle: int, mujoco_max: int, model_
 
 
 def run(sizes=FULL_SIZES, steps: int = 100, settle: int = 50, mujoco_max: int = 100, modes=MODES,
-        progress=None) -> list[dict]:
-    """Every ``(M, mode)`` of ``sizes x modes``; one row each (see :func:`run_size`)."""
+        progress=None, model_path=None) -> list[dict]:
+    """Every ``(M, mode)`` of ``sizes x modes``; one row each (see :func:`run_size`; ``model_path`` its model)."""
     rows = []
     for M in sizes:
         for mode in modes:
             t0 = time.perf_counter()
-            rows.append(run_size(M, mode, steps, settle, mujoco_max))
+            rows.append(run_size(M, mode, steps, settle, mujoco_max, model_path))
             if progress is not None:
                 r = rows[-1]
                 progress(f"M={M:5d} {mode:>6} ({r['plant']}): total {r['total_ms']:.2f} ms, condense "
@@ -317,6 +318,8 @@ def main(argv=None) -> int:
     parser.add_argument("--settle", type=int, default=None, help="control steps before timing (default 50)")
     parser.add_argument("--mujoco-max", type=int, default=100,
                         help="largest M simulated in MuJoCo; above it the GNN is the plant (module docstring)")
+    parser.add_argument("--model", type=Path, default=None,
+                        help="GNN file moved onto chain(M) (default the shipped data/trunk_gnn.npz)")
     parser.add_argument("--from-csv", type=Path, default=None,
                         help="do not run: print the table and targets (and --plot) of an earlier --csv file")
     parser.add_argument("--csv", type=Path, default=None, help="write the table as CSV")
@@ -340,11 +343,13 @@ def main(argv=None) -> int:
 
     with threadpool_limits(limits=1, user_api="blas"):  # the control loop's setting (tracking.blas_threads)
         gflops = dgemm_gflops(n=1000)
-        rows = run(sizes, steps, settle, args.mujoco_max, progress=lambda s: print(s, file=sys.stderr, flush=True))
+        rows = run(sizes, steps, settle, args.mujoco_max, progress=lambda s: print(s, file=sys.stderr, flush=True),
+                   model_path=args.model)
         gflops = max(gflops, dgemm_gflops(n=1000))
     for r in rows:
         r["dgemm_gflops"] = gflops
-    print(f"single-threaded BLAS; N = 20, nu = 6, {steps} timed steps after {settle}")
+    print(f"single-threaded BLAS; model {args.model or 'data/trunk_gnn.npz'}; N = 20, nu = 6, {steps} timed steps "
+          f"after {settle}")
     print_table(rows, gflops)
     for text in check_targets(rows, gflops):
         print(text)

@@ -60,3 +60,24 @@ def test_slope_and_frontier_on_known_rows():
     assert best == 100 and nxt["M"] == 1000  # 5 ms at M = 100, 50 ms at M = 1000
     best, nxt = bench.frontier(rows, "frozen", limit=0.01)
     assert best is None and nxt["M"] == 1
+
+
+def test_model_option_moves_the_given_weights_onto_the_chain(tmp_path):
+    from gnnmpc_lite.gnn import GNNDynamics
+    from gnnmpc_lite.graph import chain
+    from gnnmpc_lite.io import save_model
+
+    other = GNNDynamics.init(chain(4), 6, 0.01, seed=7)
+    save_model(tmp_path / "other.npz", other)
+    moved = bench.transferred_model(9, tmp_path / "other.npz")
+    shipped = bench.transferred_model(9)
+    assert moved.graph.n_node == 9 and shipped.graph.n_node == 9
+    assert all(np.array_equal(a, b) for a, b in zip(moved.phi.weights, other.phi.weights))
+    assert not np.array_equal(moved.phi.weights[0], shipped.phi.weights[0])
+    x0 = np.zeros((9, 6))
+    x0[:, 2] = -np.arange(1, 10) * 0.32 / 30
+    u = np.full(6, 0.5)
+    # exactly the given model on the longer chain, and not the shipped one
+    same = GNNDynamics(chain(9), 6, 0.01, other.psi, other.phi, other.norm, other.config)
+    assert np.array_equal(moved.step(x0, u), same.step(x0, u))
+    assert not np.allclose(moved.step(x0, u), shipped.step(x0, u))
