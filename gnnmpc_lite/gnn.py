@@ -324,24 +324,41 @@ class GNNDynamics:
         v_next = x[..., 3:] + dv
         return np.concatenate([x[..., :3] + self.dt * v_next, v_next], axis=-1)
 
-    def backward(self, activations, d_dv) -> list:
+    def backward(self, activations, d_dv, *, need_x: bool = False):
         r"""Gradient of a loss with :math:`\partial \ell / \partial \Delta v` = ``d_dv`` (..., M, 3), summed over the batch.
 
         ``activations`` come from ``forward(x, u, keep=True)``. Returns the gradients in the order
         ``psi.params + phi.params`` of the *stored* (unfolded) parameters: integration -> node MLP
         :math:`\phi` -> sum aggregation -> edge MLP :math:`\psi`, then the chain rule of the folding.
+
+        With ``need_x`` it also returns :math:`\partial \ell / \partial x` (..., M, 6) through :math:`\Delta v`
+        only (not through :meth:`integrate`), per sample: :math:`\phi` sees :math:`x^i` directly and
+        :math:`\psi` sees :math:`e^{ij} = x^i - x^j`, so node ``i`` collects
+        :math:`\partial \ell / \partial z^i_{x} + \sum_{j \to i} \partial \ell / \partial e^{ij}
+        - \sum_{i \to k} \partial \ell / \partial e^{ki}` (backpropagation through a rollout needs it).
+
+        Returns
+        -------
+        grads : list of ndarray
+        d_x : ndarray, shape (..., M, 6), only if ``need_x``
         """
         f, g, k = self._folded(), self.graph, self.psi.n_out
         psi_acts, phi_acts = activations
         (r_psi, mu_psi), (r_phi, mu_phi) = self._fold_factors()
         phi_grads, d_z = f.phi.backward(phi_acts, d_dv)
+        d_x = d_z[..., :NX].copy() if need_x else None
         if g.n_edge:
             d_msg = d_z[..., g.receivers, NX:NX + k]  # each edge's message feeds only its receiver's sum
-            psi_grads, _ = f.psi.backward(psi_acts, d_msg, need_input=False)
+            psi_grads, d_e = f.psi.backward(psi_acts, d_msg, need_input=need_x)
             psi_grads = _unfold_grads(psi_grads, r_psi, mu_psi)
+            if need_x:  # e = x[receivers] - x[senders]: scatter-add with both signs, node axis first
+                d_xt, d_et = np.moveaxis(d_x, -2, 0), np.moveaxis(d_e, -2, 0)
+                np.add.at(d_xt, g.receivers, d_et)
+                np.subtract.at(d_xt, g.senders, d_et)
         else:
             psi_grads = [np.zeros_like(p) for p in self.psi.params]
-        return psi_grads + _unfold_grads(phi_grads, r_phi, mu_phi, self.norm.dv_std)
+        grads = psi_grads + _unfold_grads(phi_grads, r_phi, mu_phi, self.norm.dv_std)
+        return (grads, d_x) if need_x else grads
 
     def _check(self, x, u, batched: bool = True):
         m, nu = self.graph.n_node, self.nu

@@ -20,7 +20,7 @@ from .gnn import GNNConfig, GNNDynamics, Normalization
 from .graph import Graph
 from .mlp import MLP
 
-__all__ = ["save_model", "load_model", "save_arrays", "load_arrays", "atomic_open", "write_atomic", "MODEL_FORMAT",
+__all__ = ["save_model", "load_model", "load_report", "save_arrays", "load_arrays", "atomic_open", "write_atomic", "MODEL_FORMAT",
            "MODEL_VERSION"]
 
 MODEL_FORMAT = "gnnmpc-lite/model"
@@ -108,7 +108,7 @@ def load_arrays(path, *, fmt: str, versions: tuple[int, ...]) -> dict:
     return arrays
 
 
-def save_model(path, model: GNNDynamics) -> Path:
+def save_model(path, model: GNNDynamics, report=None) -> Path:
     """Save architecture, weights, normalisation, graph and ``dt`` of ``model`` to one ``.npz`` file.
 
     Parameters
@@ -116,6 +116,8 @@ def save_model(path, model: GNNDynamics) -> Path:
     path : str or Path
         Target file (parent directories are created).
     model : GNNDynamics
+    report : StabilityReport, optional
+        Stored as the JSON entry ``report`` (:func:`load_report` reads it back; :func:`load_model` ignores it).
 
     Returns
     -------
@@ -136,6 +138,10 @@ def save_model(path, model: GNNDynamics) -> Path:
         for layer, (w, b) in enumerate(zip(net.weights, net.biases)):
             arrays[f"{net_name}_W{layer}"] = w
             arrays[f"{net_name}_b{layer}"] = b
+    if report is not None:
+        if not callable(getattr(report, "to_json", None)):
+            raise TypeError(f"`report` must be a StabilityReport, got {type(report).__name__}")
+        arrays["report"] = np.array(report.to_json())
     return save_arrays(path, arrays, fmt=MODEL_FORMAT, version=MODEL_VERSION)
 
 
@@ -169,3 +175,25 @@ def load_model(path) -> GNNDynamics:
     if not widths_ok:
         raise ValueError(f"{path}: stored weights do not match the stored architecture {config}")
     return model
+
+
+def load_report(path):
+    """The :class:`~gnnmpc_lite.stability.StabilityReport` stored in a model file, or None if it has none.
+
+    Raises
+    ------
+    ValueError
+        On a bad file (as :func:`load_model`) or a malformed report entry.
+    """
+    from .stability import StabilityReport
+
+    a = load_arrays(path, fmt=MODEL_FORMAT, versions=(MODEL_VERSION,))
+    if "report" not in a:
+        return None
+    entry = a["report"]
+    try:
+        if entry.shape != () or entry.dtype.kind != "U":
+            raise ValueError(f"expected one string, got {entry.dtype} array of shape {entry.shape}")
+        return StabilityReport.from_json(str(entry))
+    except (ValueError, TypeError) as exc:
+        raise ValueError(f"{path}: malformed stability report entry: {exc}") from exc

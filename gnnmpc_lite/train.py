@@ -1,16 +1,22 @@
-r"""Training the GNN dynamics: weighted one-step MSE, hand-written backpropagation, Adam, patience schedule.
+r"""Training the GNN dynamics: weighted one-step MSE (plus an optional rollout loss), hand-written backpropagation,
+Adam, patience schedule.
 
-The loss is the paper's training objective
+The loss is the paper's training objective with a weight per node and state component,
 
 .. math::
 
     L(\theta) = \frac{1}{S M} \sum_{s=1}^{S} \sum_{i=1}^{M}
-        \lVert x^i_{s,+} - F^i_\theta(x_s, u_s) \rVert^2_O + \lambda \lVert \theta \rVert^2 ,
+        \lVert x^i_{s,+} - F^i_\theta(x_s, u_s) \rVert^2_{O_i} + \lambda \lVert \theta \rVert^2
+        \;[+\, \rho\, L_H(\theta)],
 
-over samples :math:`(x_s, u_s, x_{s,+})`, with a diagonal weight :math:`O` on the six state components
-(by default the inverse variance of the one-step increments, so positions and velocities count alike) and
-the :math:`\ell_2` penalty on the weight matrices. Gradients flow back through
-``F``: integration -> node MLP :math:`\phi` -> sum aggregation -> edge MLP :math:`\psi`.
+over samples :math:`(x_s, u_s, x_{s,+})`, with a diagonal weight :math:`O_i` per node ``i``. By default
+:math:`O_i` is the inverse variance of node ``i``'s *own* one-step increments, so every node is fitted to its
+own scale: on a hanging trunk the node next to the base moves ~14x less than the tip, and a weight pooled over
+nodes fits it to ~half its own scale, which leaves spurious slow modes in the linearization (issue 14).
+The paper's pooled weight is still available as ``weight`` of shape ``(6,)``. The optional rollout term
+:math:`\rho L_H` (:mod:`gnnmpc_lite.train_rollout`) charges errors that grow over ``H`` steps.
+The :math:`\ell_2` penalty is on the weight matrices. Gradients flow back through ``F``: integration ->
+node MLP :math:`\phi` -> sum aggregation -> edge MLP :math:`\psi`.
 """
 
 from __future__ import annotations
@@ -22,8 +28,9 @@ import numpy as np
 
 from ._checks import as_float_array
 from .gnn import NX, GNNDynamics, Normalization
+from .train_rollout import Windows, _gather, rollout_loss_and_grads
 
-__all__ = ["TrainConfig", "History", "fit", "loss_and_grads", "fit_normalization"]
+__all__ = ["TrainConfig", "History", "fit", "loss_and_grads", "fit_normalization", "node_weights"]
 
 
 @dataclass(frozen=True)
@@ -52,6 +59,14 @@ class TrainConfig:
         Fraction of the samples held out for validation (when no explicit validation set is given).
     seed : int
         Seed of the minibatch shuffles and the split.
+    rollout_steps : int
+        :math:`H`: with ``H > 1`` the multi-step loss :math:`L_H` over windows of ``H + 1`` consecutive states is
+        added (``fit(trajectories=...)`` then required); ``1`` (default) trains on the one-step loss alone.
+    rollout_weight : float
+        :math:`\\rho \\ge 0`, the weight of :math:`L_H`.
+    rollout_batch : int or None
+        Windows per minibatch (one rollout minibatch per one-step minibatch); default
+        ``max(1, batch_size // rollout_steps)``, so the rollout term costs about as much as the one-step term.
     """
 
     epochs: int = 100
@@ -64,17 +79,30 @@ class TrainConfig:
     stop_patience: int = 15
     val_fraction: float = 0.1
     seed: int = 0
+    rollout_steps: int = 1
+    rollout_weight: float = 1.0
+    rollout_batch: int | None = None
 
     def __post_init__(self):
-        for name in ("epochs", "batch_size", "patience", "stop_patience"):
-            if not isinstance(getattr(self, name), (int, np.integer)) or getattr(self, name) < 1:
-                raise ValueError(f"`{name}` must be a positive int, got {getattr(self, name)!r}")
+        for name in ("epochs", "batch_size", "patience", "stop_patience", "rollout_steps", "rollout_batch"):
+            if name == "rollout_batch" and self.rollout_batch is None:
+                continue
+            val = getattr(self, name)
+            if isinstance(val, bool) or not isinstance(val, (int, np.integer)) or val < 1:
+                raise ValueError(f"`{name}` must be a positive int, got {val!r}")
         if not self.lr > 0 or not self.min_lr >= 0 or not self.l2 >= 0:
             raise ValueError(f"need lr > 0, min_lr >= 0, l2 >= 0, got {self.lr}, {self.min_lr}, {self.l2}")
         if not 0 < self.lr_factor < 1:
             raise ValueError(f"`lr_factor` must lie in (0, 1), got {self.lr_factor}")
         if not 0 <= self.val_fraction < 1:
             raise ValueError(f"`val_fraction` must lie in [0, 1), got {self.val_fraction}")
+        if not (np.isfinite(self.rollout_weight) and self.rollout_weight >= 0):
+            raise ValueError(f"`rollout_weight` must be a finite float >= 0, got {self.rollout_weight!r}")
+
+    @property
+    def windows_per_batch(self) -> int:
+        """Rollout windows per minibatch (``rollout_batch`` or its default)."""
+        return self.rollout_batch or max(1, self.batch_size // self.rollout_steps)
 
 
 @dataclass
@@ -103,6 +131,10 @@ def _check_data(x, u, y, model: GNNDynamics, name: str = ""):
 def fit_normalization(model: GNNDynamics, x, u, x_next) -> Normalization:
     """Feature statistics of a dataset: node states, edge differences, inputs and velocity increments.
 
+    The statistics are pooled over nodes (and edges), deliberately: the networks are shared by all nodes, so
+    one model runs on a graph of any size (issue 13), and a per-node normalisation would tie it to ``M``.
+    Per-node scales enter through the loss weight instead (:func:`node_weights`).
+
     Parameters
     ----------
     x, x_next : ndarray, shape (S, M, 6)
@@ -122,16 +154,41 @@ def fit_normalization(model: GNNDynamics, x, u, x_next) -> Normalization:
     return Normalization(x_mean, x_std, e_mean, e_std, u_mean, u_std, dv_mean, dv_std)
 
 
+def node_weights(x, x_next) -> np.ndarray:
+    r"""Default loss weight: :math:`O_{i,c} = 1 / \operatorname{Var}_s(x^i_{s,+,c} - x^i_{s,c})`, shape ``(M, 6)``.
+
+    Each node's own increment variance, so the base node of a trunk (increments ~14x smaller than the tip's)
+    is fitted to its own scale. A component that never changes (variance below 1e-12) gets weight ``1e12``.
+
+    Parameters
+    ----------
+    x, x_next : array_like, shape (S, M, 6)
+    """
+    x = as_float_array(x, "x", (None, None, NX))
+    x_next = as_float_array(x_next, "x_next", x.shape)
+    return 1.0 / np.maximum((x_next - x).var(axis=0), 1e-12)
+
+
+def _check_weight(weight, m: int) -> np.ndarray:
+    """``weight`` (6,) or (M, 6) -> (M, 6), refusing negative or all-zero weights."""
+    w = as_float_array(weight, "weight")
+    if w.shape not in ((NX,), (m, NX)):
+        raise ValueError(f"`weight` must have shape (6,) or (M, 6)=({m}, 6), got {w.shape}")
+    if np.any(w < 0) or not np.any(w > 0):  # a negative weight makes the loss unbounded below
+        raise ValueError(f"`weight` must be >= 0 with at least one entry > 0, got {w.tolist()}")
+    return np.broadcast_to(w, (m, NX)).copy()
+
+
 def loss_and_grads(model: GNNDynamics, x, u, x_next, weight, l2: float = 0.0, need_grads: bool = True):
-    r"""Loss :math:`L(\theta)` of the module docstring and its gradient, by hand-written backpropagation.
+    r"""Loss :math:`L(\theta)` of the module docstring (one-step term) and its gradient, by hand-written backpropagation.
 
     Parameters
     ----------
     model : GNNDynamics
     x, x_next : ndarray, shape (S, M, 6)
     u : ndarray, shape (S, nu)
-    weight : ndarray, shape (6,)
-        Diagonal of :math:`O`.
+    weight : ndarray, shape (M, 6) or (6,)
+        Diagonal of :math:`O_i` per node, or one diagonal shared by all nodes.
     l2 : float
         :math:`\lambda`.
 
@@ -142,20 +199,25 @@ def loss_and_grads(model: GNNDynamics, x, u, x_next, weight, l2: float = 0.0, ne
         In the order ``psi.params + phi.params``.
     """
     s, m = x.shape[:2]
-    dv, acts = model._forward(x, u, keep=True)  # the model's one forward pass (trusted: checked by the caller)
+    out = model._forward(x, u, keep=need_grads)  # the model's one forward pass (trusted: checked by the caller)
+    dv, acts = out if need_grads else (out, None)
     r = model.integrate(x, dv) - x_next  # (S, M, 6)
     scale = 1.0 / (s * m)
     weights = model.psi.weights + model.phi.weights
-    loss = scale * float(np.einsum("smc,smc,c->", r, r, weight)) + l2 * sum(float(np.vdot(w, w)) for w in weights)
+    loss = scale * float(np.sum(r * r * weight)) + l2 * sum(float(np.vdot(w, w)) for w in weights)
     if not need_grads:
         return loss, None
     # p' = p + dt (v + dv), v' = v + dv  =>  dL/d dv = dL/dv' + dt dL/dp'
     d_r = 2.0 * scale * r * weight
     grads = model.backward(acts, d_r[..., 3:] + model.dt * d_r[..., :3])
-    for idx, p in enumerate(model.psi.params + model.phi.params):
-        if p.ndim == 2:  # the l2 term penalises weight matrices, not biases
-            grads[idx] = grads[idx] + 2.0 * l2 * p
+    _add_l2(model, grads, l2)
     return loss, grads
+
+
+def _add_l2(model, grads, l2):
+    for idx, p in enumerate(model.psi.params + model.phi.params):
+        if p.ndim == 2 and l2:  # the l2 term penalises weight matrices, not biases
+            grads[idx] = grads[idx] + 2.0 * l2 * p
 
 
 class _Adam:
@@ -179,8 +241,8 @@ class _Adam:
 
 
 def fit(model: GNNDynamics, x, u, x_next, *, config: TrainConfig | None = None, val=None, weight=None,
-        normalize: bool = True, log=print) -> History:
-    r"""Train ``model`` in place on one-step samples :math:`(x_s, u_s, x_{s,+})`.
+        normalize: bool = True, log=print, trajectories=None, val_trajectories=None) -> History:
+    r"""Train ``model`` in place on one-step samples :math:`(x_s, u_s, x_{s,+})` [and rollout windows].
 
     Parameters
     ----------
@@ -193,18 +255,29 @@ def fit(model: GNNDynamics, x, u, x_next, *, config: TrainConfig | None = None, 
     config : TrainConfig, optional
     val : tuple of (x, u, x_next), optional
         Explicit validation split; otherwise ``config.val_fraction`` of the samples is held out at random.
-    weight : array_like, shape (6,), optional
-        Diagonal of :math:`O`; by default the inverse variance of ``x_next - x`` per component.
+    weight : array_like, shape (M, 6) or (6,), optional
+        Diagonal of :math:`O_i` per node (or shared); default :func:`node_weights` of the training split.
     normalize : bool
-        Fit the model's :class:`Normalization` to the training split first.
+        Fit the model's :class:`Normalization` to the training split first (pooled over nodes: see
+        :func:`fit_normalization`).
     log : callable or None
         Receives one line per epoch: epoch, train and validation loss, learning rate, elapsed time.
+    trajectories : tuple of (x (n, T+1, M, 6), u (n, T, nu)), optional
+        Training trajectories for the rollout loss (required when ``config.rollout_steps > 1``); each minibatch
+        draws ``config.windows_per_batch`` windows of ``H + 1`` states at random.
+    val_trajectories : tuple of (x, u), optional
+        Validation trajectories: the validation loss then adds :math:`\rho L_H` over their windows (starts every
+        ``H`` steps), so the best epoch is chosen on the objective trained. Otherwise it is the one-step loss.
 
     Returns
     -------
     History
+        ``val_loss`` is the data term (no :math:`\ell_2`) and ``train_loss`` the minibatch objective, each with
+        the rollout term when it is on.
     """
     config = TrainConfig() if config is None else config
+    if not isinstance(config, TrainConfig):
+        raise TypeError(f"`config` must be a TrainConfig, got {type(config).__name__}")
     x, u, x_next = _check_data(x, u, x_next, model)
     rng = np.random.default_rng(config.seed)
     if val is None:
@@ -219,15 +292,28 @@ def fit(model: GNNDynamics, x, u, x_next, *, config: TrainConfig | None = None, 
         xv, uv, yv = _check_data(*val, model, name="_val")
     if xv.shape[0] == 0 or x.shape[0] == 0:
         raise ValueError(f"need training and validation samples, got {x.shape[0]} and {xv.shape[0]}")
-    if weight is None:
-        inc = (x_next - x).reshape(-1, NX)
-        weight = 1.0 / np.maximum(inc.var(axis=0), 1e-12)
-    weight = as_float_array(weight, "weight", (NX,))
+    h = config.rollout_steps
+    roll = val_roll = None
+    if h > 1:
+        if trajectories is None:
+            raise ValueError(f"`trajectories` (x (n, T+1, M, 6), u (n, T, nu)) are required with rollout_steps={h}")
+        roll = Windows(model, trajectories, h, "trajectories")
+        if val_trajectories is not None:
+            val_roll = Windows(model, val_trajectories, h, "val_trajectories")
+    weight = node_weights(x, x_next) if weight is None else _check_weight(weight, model.graph.n_node)
     if normalize:
         model.norm = fit_normalization(model, x, u, x_next)
+    rho = config.rollout_weight
+
+    def val_objective():
+        loss = _batched_loss(model, xv, uv, yv, weight)
+        if val_roll is not None and rho:
+            loss += rho * val_roll.loss(model, weight, val_roll.starts[::h])
+        return loss
+
     params = model.psi.params + model.phi.params
     opt = _Adam(params, config.lr)
-    hist = History(initial_val_loss=_batched_loss(model, xv, uv, yv, weight))
+    hist = History(initial_val_loss=val_objective())
     best, best_params, since_best, since_lr = np.inf, [p.copy() for p in params], 0, 0
     t0 = time.perf_counter()
     s = x.shape[0]
@@ -237,10 +323,15 @@ def fit(model: GNNDynamics, x, u, x_next, *, config: TrainConfig | None = None, 
         for start in range(0, s, config.batch_size):
             b = order[start:start + config.batch_size]
             loss, grads = loss_and_grads(model, x[b], u[b], x_next[b], weight, config.l2)
+            if roll is not None and rho:
+                pick = roll.starts[rng.integers(0, len(roll.starts), config.windows_per_batch)]
+                r_loss, r_grads = rollout_loss_and_grads(model, *_gather(roll.x, roll.u, pick, h), weight)
+                loss += rho * r_loss
+                grads = [g + rho * rg for g, rg in zip(grads, r_grads)]
             opt.step(grads)
             model.params_changed()  # the folded networks are rebuilt from the updated weights
             total += loss * b.size
-        val_loss = _batched_loss(model, xv, uv, yv, weight)
+        val_loss = val_objective()
         hist.epoch.append(epoch)
         hist.train_loss.append(total / s)
         hist.val_loss.append(val_loss)
