@@ -72,21 +72,31 @@ def cmd_train(args) -> int:
     from .data import load_dataset, one_step_samples
     from .graph import chain
     from .io import write_atomic
+    from .stability import rest_from_data, stability_report
 
     _own_output(args, DEFAULT_MODEL)
     ds = load_dataset(args.data)
     x, u, y = one_step_samples(ds)
-    graph = chain(x.shape[1]) if args.plant is None else _matching(plant_from_args(args), ds.x.shape[-2],
-                                                                   u.shape[1], ds.dt).graph
+    plant = None if args.plant is None else _matching(plant_from_args(args), ds.x.shape[-2], u.shape[1], ds.dt)
+    graph = chain(x.shape[1]) if plant is None else plant.graph
     model = GNNDynamics.init(graph, u.shape[1], ds.dt, GNNConfig(), seed=args.seed)
-    cfg = TrainConfig(epochs=args.epochs, seed=args.seed, batch_size=args.batch_size, lr=args.lr)
+    cfg = TrainConfig(epochs=args.epochs, seed=args.seed, batch_size=args.batch_size, lr=args.lr,
+                      rollout_steps=args.rollout_steps, rollout_weight=args.rollout_weight)
     # validation split by whole trajectories (the last tenth), so it is not correlated with training
     n_val = max(1, ds.n_traj // 10)
-    split = (ds.n_traj - n_val) * ds.steps
+    n_tr = ds.n_traj - n_val
+    split = n_tr * ds.steps
     t0 = time.perf_counter()
-    hist = fit(model, x[:split], u[:split], y[:split], config=cfg, val=(x[split:], u[split:], y[split:]))
+    hist = fit(model, x[:split], u[:split], y[:split], config=cfg, val=(x[split:], u[split:], y[split:]),
+               trajectories=(ds.x[:n_tr], ds.u[:n_tr]), val_trajectories=(ds.x[n_tr:], ds.u[n_tr:]))
     seconds = time.perf_counter() - t0
-    save_model(args.out, model)
+    held = ds if args.eval is None else load_dataset(args.eval)
+    if held is not ds and abs(held.dt - ds.dt) > 1e-9 * ds.dt:
+        raise ValueError(f"--eval {args.eval} has dt={held.dt} s but --data has dt={ds.dt} s")
+    x_held, u_held = (ds.x[n_tr:], ds.u[n_tr:]) if held is ds else (held.x, held.u)
+    rest = plant.rest_state() if plant is not None else rest_from_data(ds.x)
+    report = stability_report(model, rest, x_held, u_held)
+    save_model(args.out, model, report=report)
     history = Path(args.out).with_suffix(".history.csv")
     rows = zip(hist.epoch, hist.train_loss, hist.val_loss, hist.lr, hist.elapsed)
     text = "epoch,train_loss,val_loss,lr,elapsed_s\n" + "".join(f"{e},{a:.6e},{b:.6e},{c:.3e},{d:.1f}\n"
@@ -94,6 +104,13 @@ def cmd_train(args) -> int:
     write_atomic(history, text)
     print(f"saved {args.out} and {history.name}: best epoch {hist.best_epoch}, val loss {min(hist.val_loss):.3e}, "
           f"training time {seconds:.0f} s")
+    where = "the validation trajectories" if held is ds else str(args.eval)
+    print(f"stability report (stored in {Path(args.out).name}; open-loop windows from {where}):")
+    for line in report.lines():
+        print(f"  {line}", file=sys.stderr if line.startswith("WARNING") else sys.stdout)
+    if report.unstable:
+        print("  try --rollout-steps 10, more data, or fewer epochs; check the linearization before using it in MPC",
+              file=sys.stderr)
     return 0
 
 
@@ -200,13 +217,19 @@ def build_parser() -> argparse.ArgumentParser:
                    help="plant description JSON (e.g. data/plants/asl_trunk.json); default the built-in trunk")
     p.set_defaults(func=cmd_collect)
 
-    p = sub.add_parser("train", help="train the trunk GNN on a dataset (one line per epoch)")
-    p.add_argument("--data", type=Path, default=DEFAULT_TRAIN)
-    p.add_argument("--out", type=Path, default=DEFAULT_MODEL)
-    p.add_argument("--epochs", type=int, default=100)
-    p.add_argument("--batch-size", type=int, default=256)
-    p.add_argument("--lr", type=float, default=1e-3)
-    p.add_argument("--seed", type=int, default=0)
+    p = sub.add_parser("train", help="train the GNN on a dataset (one line per epoch), then print and store "
+                                     "its stability report")
+    p.add_argument("--data", type=Path, default=DEFAULT_TRAIN, help="training dataset (gnnmpc-lite collect)")
+    p.add_argument("--out", type=Path, default=DEFAULT_MODEL, help="model file to write (+ .history.csv)")
+    p.add_argument("--epochs", type=int, default=100, help="maximum epochs (early stopping after 15 without gain)")
+    p.add_argument("--batch-size", type=int, default=256, help="one-step samples per minibatch")
+    p.add_argument("--lr", type=float, default=1e-3, help="initial Adam step size")
+    p.add_argument("--seed", type=int, default=0, help="seed of the initial weights and the minibatches")
+    p.add_argument("--rollout-steps", type=int, default=1,
+                   help="H > 1 adds the H-step rollout loss (backpropagation through the rollout); 1 = one-step only")
+    p.add_argument("--rollout-weight", type=float, default=1.0, help="weight of the rollout loss")
+    p.add_argument("--eval", type=Path, default=None,
+                   help="held-out dataset for the report's open-loop RMSE (default: the validation trajectories)")
     p.add_argument("--plant", type=Path, default=None,
                    help="plant description JSON (e.g. data/plants/asl_trunk.json); default the built-in trunk")
     p.set_defaults(func=cmd_train)
