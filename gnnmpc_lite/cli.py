@@ -158,8 +158,9 @@ def cmd_train(args) -> int:
     for line in report.lines():
         print(f"  {line}", file=sys.stderr if line.startswith("WARNING") else sys.stdout)
     if report.unstable:
-        print("  try --rollout-steps 10, more data, or fewer epochs; check the linearization before using it in MPC",
-              file=sys.stderr)
+        hint = "--rollout-steps 10, " if args.rollout_steps == 1 else "more data near rest, "
+        print(f"  try {hint}a longer --rollout-steps or another seed; an unstable model can still serve MPC over a "
+              "short horizon, but check its open-loop figures first", file=sys.stderr)
     return 0
 
 

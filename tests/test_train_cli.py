@@ -42,7 +42,7 @@ def test_train_warns_when_the_model_is_open_loop_unstable(tmp_path, capsys, monk
     assert main(["train", "--data", str(data), "--out", str(model), "--epochs", "1"]) == 0
     err = capsys.readouterr().err
     assert "WARNING: the model is open-loop unstable: spectral radius at rest 1.0500" in err
-    assert "9 eigenvalue(s)" in err and "--rollout-steps" in err
+    assert "9 eigenvalue(s)" in err and "try --rollout-steps 10" in err
     assert load_report(model).to_json() == unstable.to_json()  # (NaN fields: compare the stored form)
 
 

@@ -118,3 +118,16 @@ def test_report_round_trips_through_the_model_file(tmp_path):
         save_model(tmp_path / "x.npz", model, report={"rho_rest": 1.0})
     with pytest.raises(ValueError, match="stability report needs fields"):
         StabilityReport.from_json('{"rho_rest": 1.0, "n_unstable_rest": 0, "colour": 3}')
+
+
+def test_shipped_asl_model_carries_an_honest_report():
+    """data/asl_trunk_gnn.npz: its stored report is what the report computes again from the shipped held-out set."""
+    from gnnmpc_lite.data import DATA_DIR, load_dataset
+
+    path = DATA_DIR / "asl_trunk_gnn.npz"
+    stored, model, ev = load_report(path), load_model(path), load_dataset(DATA_DIR / "asl_trunk_eval.npz")
+    again = stability_report(model, rest_from_data(ev.x), ev.x, ev.u)  # collect starts each trajectory at rest
+    assert again.rho_rest == pytest.approx(stored.rho_rest, rel=1e-9)
+    assert again.n_windows == stored.n_windows == (40, 20)
+    assert np.allclose(again.rmse_mean_mm, stored.rmse_mean_mm, rtol=1e-9)
+    assert stored.rmse_mean_mm[1] < 3.0  # issue 14: 1 s EE RMSE at most 3 mm over 20 held-out windows
