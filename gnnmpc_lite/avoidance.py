@@ -37,7 +37,7 @@ METHODS = ("none", "barrier", "halfspace", "both")
 
 #: Defaults for the trunk (module docstring): barrier weight, relaxation point and activation distance (m),
 #: the node margin (m) of the barrier and of the half-spaces alone, and the safety net's margin with ``"both"``.
-TRUNK_AVOIDANCE = dict(mu=1e-2, delta=5e-3, h_max=4e-2, margin=3e-2, hard_margin=2.5e-2)
+TRUNK_AVOIDANCE = dict(mu=2.0, delta=5e-3, h_max=4e-2, margin=3e-2, hard_margin=2.5e-2)
 
 
 def obstacle_avoidance(obstacles, dt: float, method: str = "barrier", *, nodes=None, **params):

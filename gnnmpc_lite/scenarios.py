@@ -8,10 +8,11 @@ controller acts, the plant steps and :class:`~gnnmpc_lite.sim.judge.ContactJudge
 penetration and clearances. The obstacles collide with the trunk (``obstacle_contact=True``): without
 avoidance they push it.
 
-Scenario builders (straight horizontal paths at constant speed, :func:`crossing`):
+Scenario builders (straight horizontal paths at constant speed, :func:`crossing` and :func:`approach`):
 
-* :func:`paper_scenarios` — the paper's two: a 15 mm sphere through where the middle node (node 1, disc 14)
-  rests, then through where the end effector rests; reference = rest;
+* :func:`paper_scenarios` — the paper's two: a 15 mm sphere toward the middle node (node 1, disc 14), then
+  through where the end effector rests; reference = rest (and, for information, through the middle node,
+  which the trunk cannot reach far enough to avoid);
 * :func:`circle_scenarios` — the 40 mm circle through a static sphere on the path, and through a sphere that
   crosses the path;
 * :func:`random_scenarios` — from a fixed seed: radius 10-20 mm, speed 10-50 mm/s, aimed at a random node with a
@@ -29,7 +30,7 @@ from ._checks import as_float_array
 from .avoidance import obstacle_avoidance
 from .obstacles import Obstacle
 
-__all__ = ["Scenario", "ScenarioResult", "circle_scenarios", "crossing", "paper_scenarios", "random_scenarios",
+__all__ = ["Scenario", "ScenarioResult", "approach", "circle_scenarios", "crossing", "paper_scenarios", "random_scenarios",
            "run_scenario"]
 
 #: Trunk disc radius (m): the body a node point stands for.
@@ -90,14 +91,48 @@ def crossing(aim, radius: float, speed: float, heading_deg: float = 0.0, *, lead
     return ob, t_p + run_in / speed
 
 
-def paper_scenarios(rest_pose, radius: float = 0.015, speed: float = 0.03) -> list[Scenario]:
-    """The paper's two: a sphere through the middle node's rest position, then through the end effector's."""
+def approach(aim, radius: float, speed: float, heading_deg: float = 0.0, *, stop: float = 0.0,
+             lead: float = 0.05, hold: float = 1.5) -> tuple[Obstacle, float]:
+    r"""A sphere moving at ``speed`` along the horizontal heading toward ``aim`` that stops ``stop`` (m) short of
+    it: :math:`o(t) = a - (d_0 - s \min(t, t_s))\,e` with :math:`d_0` = ``lead + radius + BODY_RADIUS``.
+
+    Returns
+    -------
+    Obstacle, float
+        The sphere (a ``path``) and the time (s) it stops plus ``hold``.
+    """
+    aim = as_float_array(aim, "aim", (3,))
+    th = np.deg2rad(heading_deg)
+    e = np.array([np.cos(th), np.sin(th), 0.0])
+    d0 = float(lead) + float(radius) + BODY_RADIUS
+    t_s = (d0 - float(stop)) / float(speed)
+
+    def path(t):
+        return aim - (d0 - float(speed) * np.minimum(t, t_s))[:, None] * e
+
+    return Obstacle(None, radius, path=path), t_s + float(hold)
+
+
+def paper_scenarios(rest_pose, radius: float = 0.015, speed: float = 0.03, offset: float = 0.005) -> list[Scenario]:
+    """The paper's two, reference = rest, a sphere moving along ``+x`` (each a :class:`Scenario`):
+
+    * toward the middle node (node 1, disc 14), stopping with its centre 30 mm from where that disc's centre
+      rests (it would overlap the 25 mm disc by 10 mm: the trunk must deflect);
+    * through where the end effector rests, ``offset`` (m) to the side (exactly head-on, the barrier's push has
+      no sideways part and the trunk is driven ahead of the sphere instead of around it);
+    * for information, through where the middle node rests: beyond the trunk's reach (disc 14 moves at most
+      28 mm sideways with every tendon at its limit, 16 mm with the tip held at rest, and the sphere and
+      disc need 40 mm), so every method must touch.
+    """
     rest_pose = as_float_array(rest_pose, "rest_pose", (None, 6))
-    out = []
-    for name, node in (("middle node", 1), ("end effector", rest_pose.shape[0] - 1)):
-        ob, end = crossing(rest_pose[node, :3], radius, speed, 0.0)
-        out.append(Scenario(f"paper: {name}", (ob,), end + 0.5))
-    return out
+    ee = rest_pose.shape[0] - 1
+    side = np.array([0.0, float(offset), 0.0])
+    ob1, end1 = approach(rest_pose[1, :3] + side, radius, speed, 0.0, stop=0.03)
+    ob2, end2 = crossing(rest_pose[ee, :3] + side, radius, speed, 0.0)
+    ob3, end3 = crossing(rest_pose[1, :3] + side, radius, speed, 0.0)
+    return [Scenario("paper: toward the middle node", (ob1,), end1),
+            Scenario("paper: through the end effector", (ob2,), end2 + 0.5),
+            Scenario("through the middle node (beyond reach)", (ob3,), end3 + 0.5)]
 
 
 def circle_scenarios(rest_pose, *, seconds: float = 12.0, settle: float = 2.0) -> list[Scenario]:
@@ -115,19 +150,21 @@ def circle_scenarios(rest_pose, *, seconds: float = 12.0, settle: float = 2.0) -
     return [static, moving]
 
 
-def random_scenarios(rest_pose, n: int = 20, seed: int = 0, *, offset: float = 0.02) -> list[Scenario]:
-    """``n`` scenarios from ``seed``: radius U(10, 20) mm, speed U(10, 50) mm/s, a random node's rest position
-    plus a random offset (each axis U(-offset, offset)), heading U(0, 360) degrees."""
+def random_scenarios(rest_pose, n: int = 20, seed: int = 0, *, offset: float = 0.02,
+                     speed=(0.01, 0.05)) -> list[Scenario]:
+    """``n`` scenarios from ``seed``: radius U(10, 20) mm, speed U(``speed``) m/s (default 10 to 50 mm/s), a
+    random node's rest position plus a random offset (each axis U(-offset, offset)), heading U(0, 360) degrees,
+    each a :func:`crossing` (reference = rest)."""
     rest_pose = as_float_array(rest_pose, "rest_pose", (None, 6))
     rng = np.random.default_rng(seed)
     out = []
     for j in range(int(n)):
         node = int(rng.integers(rest_pose.shape[0]))
-        radius, speed = rng.uniform(0.010, 0.020), rng.uniform(0.010, 0.050)
+        radius, v = rng.uniform(0.010, 0.020), rng.uniform(*speed)
         aim = rest_pose[node, :3] + rng.uniform(-offset, offset, 3)
         heading = rng.uniform(0.0, 360.0)
-        ob, end = crossing(aim, radius, speed, heading)
-        out.append(Scenario(f"random {j}: node {node}, r {1e3 * radius:.0f} mm, {1e3 * speed:.0f} mm/s, "
+        ob, end = crossing(aim, radius, v, heading)
+        out.append(Scenario(f"random {j}: node {node}, r {1e3 * radius:.0f} mm, {1e3 * v:.0f} mm/s, "
                             f"{heading:.0f} deg", (ob,), end + 0.5))
     return out
 
