@@ -13,22 +13,24 @@ Both hooks predict every obstacle at stage ``k`` of the OCP solved at controller
 :math:`t = (n + k)\,\Delta t`; :func:`run_scenario` moves the MuJoCo obstacles along the same paths (mocap,
 set every control step) so the prediction is exact, and lets MuJoCo judge (:mod:`gnnmpc_lite.sim.judge`).
 
-Defaults (:data:`TRUNK_AVOIDANCE`, for the trunk's 4 node discs of radius 25 mm, 85 mm apart): the clearance
-``h`` of a node is measured from its disc centre, so ``margin`` = 30 mm covers the disc radius plus 5 mm;
-:math:`\delta` = 5 mm, activation distance :math:`h_a` = 40 mm (an obstacle further away adds nothing) and
-:math:`\mu` (module :mod:`gnnmpc_lite.barrier`) as tuned in ``benchmarks/obstacles.py``.
+Defaults (:data:`TRUNK_AVOIDANCE`, for the trunk's 4 node discs of radius 25 mm, 85 mm apart, tracked with
+``q_pos = 1e4`` on the end effector): the clearance ``h`` of a node is measured from its disc centre, so
+``margin`` = 30 mm covers the disc radius plus 5 mm (and a sphere up to 20 mm beside a node's height); below
+:math:`\delta` = 5 mm the barrier turns quadratic; beyond the activation distance :math:`h_a` = 40 mm it adds
+nothing, so a sphere further than ~85 mm from a node centre leaves the trunk alone. :math:`\mu = 2`
+balances the end effector's tracking weight: its push :math:`\mu (1/h - 1/h_a)` about equals the tracking
+pull :math:`q_p e` of a 40 mm deviation (the sphere-plus-disc clearance) at :math:`h` = 5 mm. Tried on the
+paper's scenarios: :math:`\mu` = 0.01 does not keep the sphere off the end effector; 1, 2 and 5 do, with more clearance and more end-effector deviation as
+:math:`\mu` grows (notebook 06, section 5, draws the trade-off).
 """
 
 from __future__ import annotations
-
-import time
-from dataclasses import dataclass, field
 
 import numpy as np
 
 from ._checks import as_float_array, reject_unknown
 from .barrier import _check_parameters, _terms
-from .obstacles import Obstacle, _as_obstacles, check_nodes, obstacle_centres, obstacle_rows, stage_times
+from .obstacles import _as_obstacles, check_nodes, obstacle_centres, obstacle_rows, stage_times
 
 __all__ = ["METHODS", "TRUNK_AVOIDANCE", "obstacle_avoidance"]
 
