@@ -210,7 +210,7 @@ def obstacle_rows(x_hat, obstacles, margin: float = 0.0, nodes=None, *, t0: floa
     C, d = _half_spaces(x_hat[1:, nodes], o, rad + margin)  # (N, m, K, nx), (N, m, K)
     K = len(obs)
     node = np.broadcast_to(np.repeat(nodes, K), (N, nodes.size * K))
-    return NodeRows(node, C.reshape(N, -1, nx), d.reshape(N, -1))
+    return NodeRows.trusted(node, C.reshape(N, -1, nx), d.reshape(N, -1))  # well-formed by construction
 
 
 def _checked(x_hat, obstacles, margin, nodes, stages):
