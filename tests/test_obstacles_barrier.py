@@ -11,6 +11,7 @@ from gnnmpc_lite.graph import chain
 from gnnmpc_lite.linear import LinearGraphDynamics
 from gnnmpc_lite.obstacles import Obstacle, obstacle_distances, obstacle_rows
 from gnnmpc_lite.ocp import OCP
+from gnnmpc_lite.oracles import dense_condense
 from gnnmpc_lite.terms import CostTerms, NodeRows
 
 MU, DELTA, HA = 0.7, 0.01, 0.05
@@ -110,6 +111,10 @@ def test_barrier_model_in_the_condensed_qp_equals_the_hand_condensed_expansion()
     assert 0 < n_on < N * M and n_quad > 0  # the case covers all three pieces
     np.testing.assert_allclose(qp.H, H, rtol=1e-9, atol=1e-9)
     np.testing.assert_allclose(qp.g, g, rtol=1e-9, atol=1e-9)
+    ref = dense_condense(lin, ocp, x0)  # the full-state oracle with the same CostTerms agrees too
+    np.testing.assert_allclose(qp.H, ref.H, rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(qp.g, ref.g, rtol=1e-9, atol=1e-9)
+    assert qp.offset == pytest.approx(ref.offset, rel=1e-9)
     # the model's gradient at the nominal equals the true barrier cost's (central differences in u)
     def true_cost(u):
         X = expand(lin, x0, u)
