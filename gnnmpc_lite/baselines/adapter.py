@@ -1,0 +1,181 @@
+r"""MPC for every model kind: the controllers behind ``gnnmpc-lite track --model`` and the baseline benchmark.
+
+* GNN and MLP: the plant's node states are the model's state; :func:`~gnnmpc_lite.tracking.trunk_controller`
+  as is (the MLP's linearization lives on the complete graph, so the condenser works densely).
+* Koopman: a single node whose state is the lifted :math:`z`; the OCP weights :math:`Q = q\, C^\top C` (the tip is
+  :math:`C z`), the reference is lifted by :meth:`~.koopman.KoopmanModel.lifted_reference`. Constant ``A, B``.
+* SSM: a single node with the reduced state :math:`\eta`; the tip :math:`y(\eta)` is the nonlinear decoder, so the
+  tracking cost is Gauss-Newton in the output, added through the controller's ``cost_fn``:
+
+  .. math::
+
+      \tfrac12 \lVert L_k \eta_k - t_k \rVert^2, \qquad L_k = \sqrt{q_k}\, J_k, \quad
+      t_k = \sqrt{q_k}\,\bigl(y^{\mathrm{ref}}_k - y(\hat\eta_k) + J_k \hat\eta_k\bigr), \quad
+      J_k = \partial y / \partial \eta\,(\hat\eta_k) ,
+
+  i.e. :math:`\tfrac{q_k}{2} \lVert y(\hat\eta_k) + J_k(\eta_k - \hat\eta_k) - y^{\mathrm{ref}}_k \rVert^2`.
+
+:class:`DelayStateController` wraps the inner :class:`~gnnmpc_lite.mpc.SQPRTIController` of a delay model: it
+turns each plant measurement (``(M, 6)``) into the model's state with the true past measurements (the delay
+buffer), hands the plant reference to the model's coordinates, and offers the face
+:func:`~gnnmpc_lite.tracking.run_tracking` uses (``step``, ``reset``, ``set_reference``, ``plan_states``,
+``timings``, ``statuses``, ``failures``, ``ocp``), so the tracking loop runs it unchanged. Its step times include
+the encoding.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import deque
+
+import numpy as np
+
+from .._checks import reject_unknown
+from ..mpc import SQPRTIController
+from ..ocp import OCP
+from ..tracking import TRUNK_TUNING, trunk_controller
+
+__all__ = ["DelayStateController", "controller_for"]
+
+
+class DelayStateController:
+    """A delay model's MPC on the plant's measurements (module docstring).
+
+    Parameters
+    ----------
+    model : KoopmanModel or SSMModel
+    inner : SQPRTIController
+        On the model's single-node graph and state.
+    q_output : ndarray, shape (N+1,), optional
+        Output weights per stage for the Gauss-Newton cost (SSM); ``None`` for Koopman (weights in ``inner.ocp``).
+    """
+
+    def __init__(self, model, inner: SQPRTIController, q_output=None):
+        self.model, self.inner = model, inner
+        self.q_output = None if q_output is None else np.sqrt(np.asarray(q_output, dtype=float))
+        self._hist = deque(maxlen=max(model.delays, 1))
+        self._y_ref = None
+        self.encode_times = []
+
+    # ------------------------------------------------------------------ run_tracking's face
+    @property
+    def ocp(self) -> OCP:
+        """The inner controller's template OCP (model coordinates)."""
+        return self.inner.ocp
+
+    @property
+    def timings(self) -> dict:
+        """The inner step times with the encoding added to ``total`` and ``cpu``."""
+        t = self.inner.timings
+        enc = np.asarray(self.encode_times[:t["total"].size])
+        if enc.size == t["total"].size:
+            t["total"] = t["total"] + enc
+            t["cpu"] = t["cpu"] + enc
+        return t
+
+    @property
+    def statuses(self) -> list:
+        """QP status per step."""
+        return self.inner.statuses
+
+    @property
+    def failures(self) -> int:
+        """Failed QPs so far."""
+        return self.inner.failures
+
+    def reset(self) -> None:
+        """Reset the inner controller and forget the delay buffer."""
+        self.inner.reset()
+        self._hist.clear()
+        self.encode_times = []
+
+    def set_reference(self, reference) -> None:
+        """Track the end-effector path of ``reference`` (a ``Reference`` on the plant's nodes)."""
+        x = np.asarray(getattr(reference, "x", reference), dtype=float)
+        if x.ndim != 3 or x.shape[1:] != (self.model.n_node, 6):
+            raise ValueError(f"`reference` must have shape (T, M, 6) with M={self.model.n_node}, got {x.shape}")
+        self._y_ref = x[:, -1, :3].copy()
+        if hasattr(self.model, "lifted_reference"):
+            z_ref = self.model.lifted_reference(self._y_ref)[:, None]
+        else:
+            z_ref = np.zeros((x.shape[0], 1, self.model.nx))
+        self.inner.set_reference(z_ref)
+
+    def state(self, x) -> np.ndarray:
+        """The model state ``(1, nx)`` of measurement ``x (M, 6)`` with the buffered past measurements."""
+        d = self.model.delays
+        history = np.array(self._hist) if d and len(self._hist) == d else None
+        return self.model.encode(x, history)
+
+    def step(self, x) -> np.ndarray:
+        """Measurement ``x (M, 6)`` -> input ``(nu,)`` (finite, within bounds: the inner controller's guarantee;
+        a non-finite measurement is passed on as a non-finite state, which the inner controller refuses)."""
+        t0 = time.perf_counter()
+        x = np.asarray(x, dtype=float)
+        if np.all(np.isfinite(x)):
+            z = self.state(x)
+            if self.model.delays:
+                self._hist.appendleft(x.copy())
+        else:
+            z = np.full((1, self.model.nx), np.nan)
+        self.encode_times.append(time.perf_counter() - t0)
+        return self.inner.step(z)
+
+    def plan_states(self, x0=None):
+        """The plan's predicted end effector as ``(N+1, M, 6)`` (node ``M-1`` positions; NaN elsewhere)."""
+        pred = self.inner.plan_states()
+        if pred is None:
+            return None
+        out = np.full((pred.shape[0], self.model.n_node, 6), np.nan)
+        out[:, -1, :3] = self.model.output(pred)
+        return out
+
+    # ------------------------------------------------------------------ Gauss-Newton output cost (SSM)
+    def cost_fn(self, z_hat, step):
+        """:class:`~gnnmpc_lite.ocp.CostTerms` of the output cost around the nominal ``z_hat (N+1, 1, nx)``."""
+        from ..terms import CostTerms
+
+        n1 = z_hat.shape[0]
+        idx = np.clip(np.arange(step + self.inner.reference_shift, step + self.inner.reference_shift + n1), 0,
+                      self._y_ref.shape[0] - 1)
+        J = self.model.output_jacobian(z_hat)  # (N+1, 3, nx)
+        y = self.model.output(z_hat)
+        w = self.q_output[:, None]
+        L = (w[:, :, None] * J)[:, None]
+        t = (w * (self._y_ref[idx] - y + np.einsum("kar,kr->ka", J, z_hat[:, 0])))[:, None]
+        return CostTerms(L=L, t=t)
+
+
+def controller_for(model, plant, reference, **tuning):
+    r"""The trunk MPC for a model of any kind with :data:`~gnnmpc_lite.tracking.TRUNK_TUNING` (``tuning``
+    overrides ``q_pos``, ``r``, ``rate``, ``horizon``, ``q_terminal``, ``reference_shift``).
+
+    ``q_pos`` (1/m^2) weighs the end-effector position error for every kind: on the node state (GNN, MLP), on
+    :math:`C z` (Koopman) or on the Gauss-Newton output (SSM).
+    """
+    kind = getattr(model, "kind", "gnn")
+    if kind in ("gnn", "mlp"):
+        return trunk_controller(model, plant, reference, **tuning)
+    tune = dict(TRUNK_TUNING)
+    unknown = set(tuning) - set(tune)
+    reject_unknown({k: None for k in unknown}, "controller_for()")
+    tune.update(tuning)
+    N, nx, nu = tune["horizon"], model.nx, plant.nu
+    q = np.full(N + 1, float(tune["q_pos"]))
+    q[-1] *= tune["q_terminal"]
+    if kind == "koopman":
+        Q = q[:, None, None, None] * (model.C.T @ model.C)[None, None]
+    else:
+        Q = np.zeros((N + 1, 1, nx, nx))
+    ocp = OCP(horizon=N, Q=Q, R=tune["r"] * np.eye(nu), u_min=plant.u_min, u_max=plant.u_max)
+    from ..qp import QPSettings, QPSolver
+
+    rate = tune["rate"]
+    holder = {}
+    hooks = {} if kind == "koopman" else {"cost_fn": lambda z, k: holder["c"].cost_fn(z, k)}
+    inner = SQPRTIController(model, ocp, reference_shift=tune["reference_shift"],
+                             rate_penalty=None if not rate else np.full(nu, float(rate)),
+                             solver=QPSolver(QPSettings(check_termination=10)), dt=plant.dt, **hooks)
+    ctrl = DelayStateController(model, inner, q_output=None if kind == "koopman" else q)
+    holder["c"] = ctrl
+    return ctrl
