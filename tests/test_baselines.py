@@ -240,3 +240,21 @@ def test_nan_and_wrong_shapes_refused_by_name(baselines):
     with pytest.raises(ValueError, match="outputs"):
         KoopmanModel(np.eye(2), np.zeros((2, 1)), np.ones((1, 3)), np.zeros(3), np.ones(3), np.zeros((3, 2)), 0.01, 1,
                      outputs="velocity")
+
+
+def test_multistep_loss_gradient_matches_central_differences():
+    from gnnmpc_lite.baselines.ssm_projection import multistep_loss
+
+    rng = np.random.default_rng(9)
+    m = _random_ssm(rng)
+    parts = (m.D, m.dec_exp, m.dyn_exp, 0.5 * m.R, m.Bu)
+    S, U = rng.normal(scale=0.3, size=(5, 4, 9)), rng.normal(scale=0.3, size=(5, 3, 2))
+    W = rng.normal(scale=0.3, size=(9, 3))
+    loss, G = multistep_loss(W, parts, S, U, grad=True)
+    assert np.isfinite(loss)
+    eps = 1e-6
+    for idx in [(0, 0), (4, 1), (8, 2), (3, 0)]:
+        d = np.zeros_like(W)
+        d[idx] = eps
+        fd = (multistep_loss(W + d, parts, S, U) - multistep_loss(W - d, parts, S, U)) / (2 * eps)
+        assert abs(fd - G[idx]) <= 1e-6 * max(1.0, abs(fd)), (idx, fd, G[idx])

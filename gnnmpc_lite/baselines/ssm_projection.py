@@ -19,8 +19,8 @@ model is used for, the multi-step prediction error over windows of ``K`` steps,
     L(W) = \frac{1}{n_w (K+1)} \sum_w \sum_{k=0}^{K} \lVert \mathrm{dec}(\eta_{w,k}) - \hat s_{w,k} \rVert^2, \qquad
     \eta_{w,0} = W^\top \hat s_{w,0},\ \eta_{w,k+1} = f(\eta_{w,k}, u_{w,k}) ,
 
-by alternating (a) gradient steps on the encoder :math:`W` with decoder and dynamics fixed (reverse-mode
-gradient through the rollout, Armijo backtracking, so each step decreases :math:`L`) and (b) a least-squares
+by alternating (a) up to ``steps`` L-BFGS iterations on the encoder :math:`W` with decoder and dynamics fixed
+(reverse-mode gradient through the rollout) and (b) a least-squares
 refit of decoder and dynamics for the new :math:`W` (:func:`.ssm.fit_ssm_arrays`). A round is kept only if it
 lowers :math:`L` after the refit; the first round that does not ends the refinement. The start is the better
 (on :math:`L`) of the spectral and the orthogonal encoder, so the result is never worse than either on
@@ -31,6 +31,8 @@ can diverge on some windows, :math:`L = \infty`).
 from __future__ import annotations
 
 import numpy as np
+
+from scipy.optimize import minimize
 
 from .poly import poly_features, poly_jacobian, ridge_solve
 
@@ -110,8 +112,13 @@ def multistep_loss(W, parts, S, U, grad: bool = False):
     return loss, S[:, 0].T @ g
 
 
+def _flat(loss_grad):
+    loss, grad = loss_grad
+    return (loss, grad.ravel()) if np.isfinite(loss) else (1e300, np.zeros(grad.size))
+
+
 def optimal_encoder(s, u, s1, s_rest, scale, V_orth, dec_degree, dyn_degree, ridge, *, rounds: int = 20,
-                    traj_len: int, K: int = 25, steps: int = 5, max_windows: int = 500):
+                    traj_len: int, K: int = 25, steps: int = 30, max_windows: int = 500):
     """The refined oblique encoder ``W (n_s, r)`` and a report dict (module docstring).
 
     ``V_orth (n_s, r)`` only fixes ``r``; ``traj_len`` is the number of one-step pairs per trajectory.
@@ -134,20 +141,10 @@ def optimal_encoder(s, u, s1, s_rest, scale, V_orth, dec_degree, dyn_degree, rid
               "slow_eigenvalues_abs": [float(v) for v in np.abs(lam)]}
     if not best <= loss_orth:  # the spectral projection diverges or predicts worse: start from the orthogonal one
         W, parts, best, report["init"] = V_orth.copy(), parts_orth, loss_orth, "orthogonal"
-    alpha = 1.0
     for _ in range(rounds):
-        W_try = W.copy()
-        for _ in range(steps):
-            f0, G = multistep_loss(W_try, parts, S, U, grad=True)
-            gg = float(np.vdot(G, G))
-            if gg == 0:
-                break
-            while alpha > 1e-12:
-                W_new = W_try - alpha * G
-                if multistep_loss(W_new, parts, S, U) <= f0 - 1e-4 * alpha * gg:
-                    W_try, alpha = W_new, alpha * 2.0
-                    break
-                alpha *= 0.5
+        res = minimize(lambda w, p=parts: _flat(multistep_loss(w.reshape(W.shape), p, S, U, grad=True)),
+                       W.ravel(), jac=True, method="L-BFGS-B", options={"maxiter": steps})
+        W_try = res.x.reshape(W.shape)
         parts_try = refit(W_try)
         loss = multistep_loss(W_try, parts_try, S, U)
         if not loss < best * (1 - 1e-6):
