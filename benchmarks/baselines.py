@@ -1,6 +1,6 @@
 """The paper's comparison on the simulated trunk: Table I and closed-loop tracking for GNN, MLP, Koopman and SSM MPC.
 
-Run ``python benchmarks/baselines.py`` (or ``gnnmpc-lite bench baselines``). For every shipped model
+Run ``python -m benchmarks.baselines`` (or ``gnnmpc-lite bench baselines``). For every shipped model
 (``data/trunk_*.npz``, :data:`gnnmpc_lite.baselines.table.SHIPPED_MODELS`):
 
 1. the open-loop end-effector RMSE over 1 s on the 100 held-out windows (Table I);
@@ -9,7 +9,8 @@ Run ``python benchmarks/baselines.py`` (or ``gnnmpc-lite bench baselines``). For
    settle), keeping the lowest mean error;
 3. the winner on the circle (radius 40 mm) and the figure-eight (80 x 40 mm), two 10 s periods each;
 
-then one table (open-loop RMSE, circle and figure-eight mean/max error, step time median/p95, QP failures), the
+then one table (open-loop RMSE, circle and figure-eight mean/max error, step time median/p95 and the step's
+thread CPU time, QP failures), the Koopman step with generic per-step condensing for comparison, the
 tracking improvement of GNN-MPC over the best baseline per shape, and the run's dgemm rate.
 ``--quick`` runs 4 s per case with the default weights only (no grid; for CI and the notebook),
 ``--json PATH`` writes every figure, ``--plot PATH`` draws the paper-style comparison (one panel per model,
@@ -21,20 +22,18 @@ from __future__ import annotations
 import argparse
 import itertools
 import json
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+from benchmarks._timing import dgemm_gflops
+from gnnmpc_lite.baselines.adapter import controller_for
+from gnnmpc_lite.baselines.table import SHIPPED_MODELS, format_table, table_one
+from gnnmpc_lite.io import load_any, write_atomic
+from gnnmpc_lite.tracking import blas_threads, make_reference, run_tracking
 
-from benchmarks._timing import dgemm_gflops  # noqa: E402
-from gnnmpc_lite.baselines.adapter import controller_for  # noqa: E402
-from gnnmpc_lite.baselines.table import SHIPPED_MODELS, format_table, table_one  # noqa: E402
-from gnnmpc_lite.io import load_any, write_atomic  # noqa: E402
-from gnnmpc_lite.tracking import blas_threads, make_reference, run_tracking  # noqa: E402
+ROOT = Path(__file__).resolve().parents[1]
 
 #: Cost-weight grid searched on the circle for every model (9 closed-loop runs each).
 GRID = {"q_pos": (3e3, 1e4, 3e4), "rate": (0.1, 0.3, 1.0)}
@@ -49,6 +48,7 @@ def run_case(model, shape, seconds, tuning, plan_every=20):
     ctrl = controller_for(model, plant, ref, **tuning)
     res = run_tracking(plant, ctrl, ref, seconds, plan_every=plan_every)
     s = res.summary()
+    s["cpu_median_ms"] = float(np.median(1e3 * res.timings["cpu"]))
     if not np.all(np.isfinite(res.x)):
         s["mean_error_mm"] = s["max_error_mm"] = float("inf")
     return s, res
@@ -139,17 +139,31 @@ def main(argv=None) -> int:
                 f"{s['step_time_median_ms']:6.2f}  p95 {s['step_time_p95_ms']:6.2f} ms  fails {s['qp_failures']}")
         log(f"    ({time.perf_counter() - t0:.0f} s)")
         results[label] = rec
+    if "Koopman" in results:  # the same QP condensed every step by the generic condenser (the paper's slow path)
+        model = load_any(dict(models)["Koopman"])
+        from gnnmpc_lite.sim.trunk import TrunkSim
+
+        plant = TrunkSim()
+        ref = make_reference("circle", 40.0, 10.0, 1.0, plant.rest_state(), plant.dt)
+        res = run_tracking(plant, controller_for(model, plant, ref, lifted_fast=False, **results["Koopman"]["tuning"]),
+                           ref, 1.0, settle_seconds=0.5, plan_every=0)
+        st, cpu = 1e3 * res.timings["total"], 1e3 * res.timings["cpu"]
+        results["Koopman"]["generic_step_ms"] = {"median": float(np.median(st)), "p95": float(np.percentile(st, 95)),
+                                                 "cpu_median": float(np.median(cpu))}
+        log(f"Koopman, generic per-step condensing in the lifted state (n_z = {model.nx}): step median "
+            f"{np.median(st):.1f} ms, p95 {np.percentile(st, 95):.1f} ms, CPU median {np.median(cpu):.1f} ms")
     head = (f"{'model':<30}{'open loop mm':>14}{'circle mean':>12}{'max':>8}{'eight mean':>12}{'max':>8}"
-            f"{'step med ms':>13}{'p95 ms':>9}{'QP fails':>10}  tuning (q_pos, rate)")
+            f"{'step med ms':>13}{'p95 ms':>9}{'cpu ms':>8}{'QP fails':>10}  tuning (q_pos, rate)")
     lines = [head, "-" * len(head)]
     for label, r in results.items():
         med = np.median([r[s]["step_time_median_ms"] for s in ("circle", "figure8")])
         p95 = max(r[s]["step_time_p95_ms"] for s in ("circle", "figure8"))
         fails = sum(r[s]["qp_failures"] for s in ("circle", "figure8"))
+        cpu = np.median([r[s]["cpu_median_ms"] for s in ("circle", "figure8")])
         lines.append(f"{label:<30}{r['open_loop_mm']:>8.2f} +- {r['open_loop_std_mm']:<4.2f}"
                      f"{r['circle']['mean_error_mm']:>10.2f}{r['circle']['max_error_mm']:>8.2f}"
                      f"{r['figure8']['mean_error_mm']:>12.2f}{r['figure8']['max_error_mm']:>8.2f}{med:>13.2f}"
-                     f"{p95:>9.2f}{fails:>10}  {r['tuning'] or 'default'}")
+                     f"{p95:>9.2f}{cpu:>8.2f}{fails:>10}  {r['tuning'] or 'default'}")
     log("\n".join(lines))
     summary = {"dgemm_gflops": gflops, "seconds": seconds, "grid": GRID, "models": {}}
     if "GNN" in results and len(results) > 1:

@@ -76,11 +76,12 @@ def cmd_train(args) -> int:
 
 
 def cmd_evaluate(args) -> int:
-    from .data import evaluate_rmse_mm
+    from .baselines.table import format_table, shipped_paths, table_one
 
-    rmse = evaluate_rmse_mm(args.model, args.data)
-    print(f"{'model':<28}{'windows':>8}{'EE RMSE over 1 s [mm]':>26}")
-    print(f"{Path(args.model).name:<28}{rmse.size:>8}{rmse.mean():>17.2f} +- {rmse.std():.2f}")
+    paths = [args.model] if args.model is not None else shipped_paths(DATA)
+    if not paths:
+        raise FileNotFoundError(f"no shipped model files in {DATA}")
+    print(format_table(table_one(paths, args.data)))
     return 0
 
 
@@ -102,22 +103,23 @@ def cmd_track(args) -> int:
 
 
 def track_main(args) -> dict:
-    """``gnnmpc-lite track``: closed-loop GNN-MPC on the MuJoCo trunk; writes ``--plot/--csv/--json``.
+    """``gnnmpc-lite track``: closed-loop MPC with a model of any kind on the MuJoCo trunk; writes ``--plot/--csv/--json``.
 
     ``args`` has ``shape, radius_mm, period, seconds, model`` and optional ``plot, csv, json`` paths.
     Returns the :meth:`TrackingResult.summary` dict.
     """
-    from .io import load_model
+    from .baselines.adapter import controller_for
+    from .io import load_any
     from .sim.trunk import TrunkSim
-    from .tracking import make_reference, run_tracking, trunk_controller
+    from .tracking import make_reference, run_tracking
 
     model_path = Path(args.model)
     if not model_path.is_file():
         raise SystemExit(f"model file not found: {model_path} (train one with `gnnmpc-lite train`)")
-    model = load_model(model_path)
+    model = load_any(model_path)  # any kind: GNN, MLP, Koopman, SSM (each with its own MPC, controller_for)
     plant = TrunkSim()
     ref = make_reference(args.shape, args.radius_mm, args.period, args.seconds, plant.rest_state(), plant.dt)
-    ctrl = trunk_controller(model, plant, ref)
+    ctrl = controller_for(model, plant, ref)
     t0 = time.perf_counter()
 
     def progress(done, total):
@@ -137,12 +139,13 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="gnnmpc-lite", description="Graph Neural MPC with local condensing.")
     sub = parser.add_subparsers(dest="command", required=True)
 
-    p = sub.add_parser("track", help="closed-loop GNN-MPC tracking on the simulated trunk (the main job)")
+    p = sub.add_parser("track", help="closed-loop MPC tracking on the simulated trunk (the main job), any model kind")
     p.add_argument("--shape", choices=("circle", "figure8"), default="circle")
     p.add_argument("--radius-mm", type=float, default=40.0, help="circle radius, or half-width of the eight")
     p.add_argument("--period", type=float, default=10.0, help="seconds per lap")
     p.add_argument("--seconds", type=float, default=20.0, help="closed-loop duration")
-    p.add_argument("--model", type=Path, default=DEFAULT_MODEL)
+    p.add_argument("--model", type=Path, default=DEFAULT_MODEL,
+                   help="model file of any kind: GNN (default data/trunk_gnn.npz), MLP, Koopman or SSM")
     p.add_argument("--plot", type=Path, default=None)
     p.add_argument("--csv", type=Path, default=None)
     p.add_argument("--json", type=Path, default=None)
@@ -150,7 +153,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("bench", help="run a benchmark script from benchmarks/")
     p.add_argument("which", nargs="?", default="scaling",
-                   choices=("scaling", "linearize", "tracking", "hil", "obstacles"))
+                   choices=("scaling", "linearize", "tracking", "hil", "obstacles", "baselines"))
     p.add_argument("rest", nargs=argparse.REMAINDER, help="arguments passed to the script (e.g. --quick)")
     p.set_defaults(func=cmd_bench)
 
@@ -172,8 +175,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_train)
 
     p = sub.add_parser("evaluate", help="open-loop end-effector RMSE on the held-out windows (Table I)")
-    p.add_argument("--model", type=Path, default=DEFAULT_MODEL)
-    p.add_argument("--data", type=Path, default=DEFAULT_EVAL)
+    p.add_argument("--model", type=Path, default=None,
+                   help="one model file of any kind (default: every shipped model in data/, with the paper's figures)")
+    p.add_argument("--data", type=Path, default=DEFAULT_EVAL, help="held-out dataset (default data/trunk_eval.npz)")
     p.set_defaults(func=cmd_evaluate)
     return parser
 

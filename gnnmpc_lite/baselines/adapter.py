@@ -146,19 +146,19 @@ class DelayStateController:
         return CostTerms(L=L, t=t)
 
 
-def controller_for(model, plant, reference, **tuning):
+def controller_for(model, plant, reference, *, lifted_fast: bool = True, **tuning):
     r"""The trunk MPC for a model of any kind with :data:`~gnnmpc_lite.tracking.TRUNK_TUNING` (``tuning``
     overrides ``q_pos``, ``r``, ``rate``, ``horizon``, ``q_terminal``, ``reference_shift``).
 
     ``q_pos`` (1/m^2) weighs the end-effector position error for every kind: on the node state (GNN, MLP), on
-    :math:`C z` (Koopman) or on the Gauss-Newton output (SSM).
+    :math:`C z` (Koopman) or on the Gauss-Newton output (SSM). ``lifted_fast`` (Koopman only): condense once
+    (:class:`~.koopman_mpc.LiftedLinearMPC`, the same QP) instead of every step.
     """
     kind = getattr(model, "kind", "gnn")
     if kind in ("gnn", "mlp"):
         return trunk_controller(model, plant, reference, **tuning)
     tune = dict(TRUNK_TUNING)
-    unknown = set(tuning) - set(tune)
-    reject_unknown({k: None for k in unknown}, "controller_for()")
+    reject_unknown({k: None for k in set(tuning) - set(tune)}, "controller_for()")
     tune.update(tuning)
     N, nx, nu = tune["horizon"], model.nx, plant.nu
     q = np.full(N + 1, float(tune["q_pos"]))
@@ -167,15 +167,20 @@ def controller_for(model, plant, reference, **tuning):
         Q = q[:, None, None, None] * (model.C.T @ model.C)[None, None]
     else:
         Q = np.zeros((N + 1, 1, nx, nx))
-    ocp = OCP(horizon=N, Q=Q, R=tune["r"] * np.eye(nu), u_min=plant.u_min, u_max=plant.u_max)
+    rate = tune["rate"]
+    ocp = OCP(horizon=N, Q=Q, R=tune["r"] * np.eye(nu), u_min=plant.u_min, u_max=plant.u_max,
+              rate=None if not rate else np.full(nu, float(rate)))
     from ..qp import QPSettings, QPSolver
 
-    rate = tune["rate"]
+    kw = dict(reference_shift=tune["reference_shift"], solver=QPSolver(QPSettings(check_termination=10)),
+              dt=plant.dt)
+    if kind == "koopman":
+        if lifted_fast:
+            from .koopman_mpc import LiftedLinearMPC
+
+            return DelayStateController(model, LiftedLinearMPC(model, ocp, q, **kw))
+        return DelayStateController(model, SQPRTIController(model, ocp, **kw))
     holder = {}
-    hooks = {} if kind == "koopman" else {"cost_fn": lambda z, k: holder["c"].cost_fn(z, k)}
-    inner = SQPRTIController(model, ocp, reference_shift=tune["reference_shift"],
-                             rate_penalty=None if not rate else np.full(nu, float(rate)),
-                             solver=QPSolver(QPSettings(check_termination=10)), dt=plant.dt, **hooks)
-    ctrl = DelayStateController(model, inner, q_output=None if kind == "koopman" else q)
-    holder["c"] = ctrl
+    inner = SQPRTIController(model, ocp, cost_fn=lambda z, k: holder["c"].cost_fn(z, k), **kw)
+    holder["c"] = ctrl = DelayStateController(model, inner, q_output=q)
     return ctrl

@@ -10,9 +10,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import numpy as np
-
-__all__ = ["PAPER_TABLE_I", "SHIPPED_MODELS", "table_one", "format_table", "label_of"]
+__all__ = ["PAPER_TABLE_I", "SHIPPED_MODELS", "table_one", "format_table", "label_of", "shipped_paths"]
 
 #: Table I of Eberhard et al. (hardware trunk, 100 held-out trajectories of 1 s), mm: (mean, std or None).
 PAPER_TABLE_I = {"GNN": (1.38, 0.76), "Koopman": (1.16, None), "SSM (optimal projection)": (2.88, None),
@@ -51,12 +49,12 @@ def table_one(model_paths, data_path, window_s: float = 1.0) -> list[dict]:
 
 
 def format_table(rows) -> str:
-    """Table I as text, with the paper's hardware figures beside ours."""
-    out = [f"{'model':<30}{'file':<22}{'windows':>8}{'EE RMSE 1 s [mm]':>20}{'paper [mm]':>16}"]
+    """Table I as text (one row per file, the file name first), with the paper's hardware figures beside ours."""
+    out = [f"{'file':<22}{'model':<30}{'windows':>8}{'EE RMSE 1 s [mm]':>20}{'paper [mm]':>16}"]
     for r in rows:
         p = r["paper"]
-        paper = "" if p is None else (f"{p[0]:.2f}" + ("" if p[1] is None else f" +- {p[1]:.2f}"))
-        out.append(f"{r['label']:<30}{r['file']:<22}{r['windows']:>8}{r['mean_mm']:>12.2f} +- {r['std_mm']:<5.2f}"
+        paper = "-" if p is None else (f"{p[0]:.2f}" + ("" if p[1] is None else f" +- {p[1]:.2f}"))
+        out.append(f"{r['file']:<22}{r['label']:<30}{r['windows']:>8}{r['mean_mm']:>12.2f} +- {r['std_mm']:<5.2f}"
                    f"{paper:>16}")
     return "\n".join(out)
 
@@ -65,6 +63,3 @@ def shipped_paths(data_dir) -> list[Path]:
     """The shipped model files that exist in ``data_dir``, in Table I order."""
     return [Path(data_dir) / f for _, f in SHIPPED_MODELS if (Path(data_dir) / f).is_file()]
 
-
-def _finite(rows) -> bool:
-    return all(np.all(np.isfinite(r["rmse_mm"])) for r in rows)
