@@ -196,12 +196,11 @@ def fit_ssm(x, u, dt: float, *, outputs: str = "tip", delays: int = 4, dim: int 
             "dyn_degree": int(dyn_degree), "ridge": float(ridge), "projection": projection}
     if projection == "orthogonal":
         W = V
+        D, dec_exp, dyn_exp, R, Bu = fit_ssm_arrays(s, uu, s1, W, s_rest, scale, dec_degree, dyn_degree, ridge)
     else:
-        n_traj = x.shape[0]
-        W, report = optimal_encoder(s, uu, s1, s_rest, scale, V, dec_degree, dyn_degree, ridge, rounds=refine,
-                                    traj_len=s.shape[0] // n_traj)
+        W, (D, dec_exp, dyn_exp, R, Bu), report = optimal_encoder(
+            s, uu, s1, s_rest, scale, V, dec_degree, dyn_degree, ridge, rounds=refine, traj_len=s.shape[0] // x.shape[0])
         info.update(report)
-    D, dec_exp, dyn_exp, R, Bu = fit_ssm_arrays(s, uu, s1, W, s_rest, scale, dec_degree, dyn_degree, ridge)
     info.update(meta or {})
     return SSMModel(W, s_rest, scale, D, dec_exp, dyn_exp, R, Bu, dt, x.shape[2], outputs, int(delays), projection,
                     info)

@@ -21,8 +21,8 @@ model is used for, the multi-step prediction error over windows of ``K`` steps,
 
 by alternating (a) up to ``steps`` L-BFGS iterations on the encoder :math:`W` with decoder and dynamics fixed
 (reverse-mode gradient through the rollout) and (b) a least-squares
-refit of decoder and dynamics for the new :math:`W` (:func:`.ssm.fit_ssm_arrays`). A round is kept only if it
-lowers :math:`L` after the refit; the first round that does not ends the refinement. The start is the better
+refit of decoder and dynamics for the new :math:`W` (:func:`.ssm.fit_ssm_arrays`), kept only where it does not
+raise :math:`L` (the refit minimises the one-step error, not :math:`L`). A round is kept only if it lowers :math:`L`; the first round that does not ends the refinement. The start is the better
 (on :math:`L`) of the spectral and the orthogonal encoder, so the result is never worse than either on
 :math:`L` — the guarantee we could make hold reliably (a degree-3 reduced dynamics from the spectral start
 can diverge on some windows, :math:`L = \infty`).
@@ -119,7 +119,8 @@ def _flat(loss_grad):
 
 def optimal_encoder(s, u, s1, s_rest, scale, V_orth, dec_degree, dyn_degree, ridge, *, rounds: int = 20,
                     traj_len: int, K: int = 25, steps: int = 30, max_windows: int = 500):
-    """The refined oblique encoder ``W (n_s, r)`` and a report dict (module docstring).
+    """The refined oblique encoder ``W (n_s, r)``, its decoder and dynamics ``(D, dec_exp, dyn_exp, R, Bu)`` and a
+    report dict (module docstring).
 
     ``V_orth (n_s, r)`` only fixes ``r``; ``traj_len`` is the number of one-step pairs per trajectory.
     """
@@ -146,11 +147,13 @@ def optimal_encoder(s, u, s1, s_rest, scale, V_orth, dec_degree, dyn_degree, rid
                        W.ravel(), jac=True, method="L-BFGS-B", options={"maxiter": steps})
         W_try = res.x.reshape(W.shape)
         parts_try = refit(W_try)
-        loss = multistep_loss(W_try, parts_try, S, U)
+        loss_fixed, loss = multistep_loss(W_try, parts, S, U), multistep_loss(W_try, parts_try, S, U)
+        if loss_fixed < loss:  # the one-step refit undid the encoder's gain: keep the decoder and dynamics
+            parts_try, loss = parts, loss_fixed
         if not loss < best * (1 - 1e-6):
             break
         W, parts, best = W_try, parts_try, loss
         report["rounds_kept"] += 1
     report["refined_loss"] = best
     report["window_steps"] = K
-    return W, report
+    return W, parts, report
