@@ -258,3 +258,18 @@ def test_multistep_loss_gradient_matches_central_differences():
         d[idx] = eps
         fd = (multistep_loss(W + d, parts, S, U) - multistep_loss(W - d, parts, S, U)) / (2 * eps)
         assert abs(fd - G[idx]) <= 1e-6 * max(1.0, abs(fd)), (idx, fd, G[idx])
+
+
+def test_fit_arguments_refused_by_name():
+    rng = np.random.default_rng(10)
+    x, u = rng.normal(scale=0.01, size=(2, 20, 4, 6)), rng.normal(size=(2, 19, 6))
+    with pytest.raises(ValueError, match="delays"):
+        fit_koopman(x, u, 0.01, delays=-1)
+    with pytest.raises(ValueError, match="ridge"):
+        fit_koopman(x, u, 0.01, ridge=-1.0)
+    with pytest.raises(ValueError, match="dim"):
+        fit_ssm(x, u, 0.01, delays=1, dim=7)
+    with pytest.raises(ValueError, match="projection"):
+        fit_ssm(x, u, 0.01, delays=1, dim=2, projection="skew")
+    with pytest.raises(ValueError, match="`x`"):
+        fit_ssm(np.full_like(x, np.nan), u, 0.01)

@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .._checks import as_float_array
+from .._checks import as_float_array, as_int
 from ..linear import LinearGraphDynamics
 from .embedding import OUTPUTS, DelayModel, training_embeddings
 from .poly import monomials, poly_features, ridge_solve
@@ -181,8 +181,11 @@ def fit_koopman(x, u, dt: float, *, outputs: str = "tip", delays: int = 1, degre
     u = as_float_array(u, "u", (x.shape[0], x.shape[1] - 1, None))
     if outputs not in OUTPUTS:
         raise ValueError(f"`outputs` must be one of {OUTPUTS}, got {outputs!r}")
-    s, uu, s1 = training_embeddings(x, u, outputs, int(delays))
-    exps = monomials(s.shape[1], int(degree))
+    delays, degree = as_int(delays, "delays", low=0), as_int(degree, "degree", low=1)
+    if not float(ridge) >= 0:
+        raise ValueError(f"`ridge` must be >= 0, got {ridge!r}")
+    s, uu, s1 = training_embeddings(x, u, outputs, delays)
+    exps = monomials(s.shape[1], degree)
     A, B, mean, std = fit_edmd(s, uu, s1, exps, ridge)
     # the tip is the last node's position within y_t (the first n_y embedded coordinates)
     tip = np.arange(3) if outputs == "tip" else 3 * (x.shape[2] - 1) + np.arange(3)

@@ -33,7 +33,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .._checks import as_float_array
+from .._checks import as_float_array, as_int
 from ..linear import LinearGraphDynamics
 from .embedding import OUTPUTS, DelayModel, measured_outputs, training_embeddings
 from .poly import monomials, poly_features, poly_jacobian, ridge_solve
@@ -184,7 +184,13 @@ def fit_ssm(x, u, dt: float, *, outputs: str = "tip", delays: int = 4, dim: int 
     u = as_float_array(u, "u", (x.shape[0], x.shape[1] - 1, None))
     if projection not in PROJECTIONS:
         raise ValueError(f"`projection` must be one of {PROJECTIONS}, got {projection!r}")
-    s, uu, s1 = training_embeddings(x, u, outputs, int(delays))
+    if outputs not in OUTPUTS:
+        raise ValueError(f"`outputs` must be one of {OUTPUTS}, got {outputs!r}")
+    delays, dim = as_int(delays, "delays", low=0), as_int(dim, "dim", low=1)
+    dec_degree, dyn_degree = as_int(dec_degree, "dec_degree", low=1), as_int(dyn_degree, "dyn_degree", low=1)
+    if not float(ridge) >= 0:
+        raise ValueError(f"`ridge` must be >= 0, got {ridge!r}")
+    s, uu, s1 = training_embeddings(x, u, outputs, delays)
     n_s = s.shape[1]
     if not 1 <= dim <= n_s:
         raise ValueError(f"`dim` must lie in [1, {n_s}] for {n_s} embedded coordinates, got {dim!r}")
