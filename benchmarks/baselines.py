@@ -4,15 +4,17 @@ Run ``python -m benchmarks.baselines`` (or ``gnnmpc-lite bench baselines``). For
 (``data/trunk_*.npz``, :data:`gnnmpc_lite.baselines.table.SHIPPED_MODELS`):
 
 1. the open-loop end-effector RMSE over 1 s on the 100 held-out windows (Table I);
-2. MPC tuning on the circle with the same budget for every model: the grid :data:`GRID` of end-effector weight
-   ``q_pos`` and input-rate penalty ``rate`` (N = 20, input weight 1e-3, 100 Hz; one 10 s lap after a 2 s
-   settle), keeping the lowest mean error;
-3. the winner on the circle (radius 40 mm) and the figure-eight (80 x 40 mm), two 10 s periods each;
+2. MPC tuning on the circle with the same budget for every model: the 5 points :data:`GRID` of end-effector
+   weight ``q_pos`` and input-rate penalty ``rate`` (N = 20, input weight 1e-3, 100 Hz; 6 s of the 10 s lap
+   after a 2 s settle), keeping the lowest mean error;
+3. the winner on the circle (radius 40 mm) and the figure-eight (80 x 40 mm), one 10 s period each;
 
 then one table (open-loop RMSE, circle and figure-eight mean/max error, step time median/p95 and the step's
 thread CPU time, QP failures), the Koopman step with generic per-step condensing for comparison, the
 tracking improvement of GNN-MPC over the best baseline per shape, and the run's dgemm rate.
-``--quick`` runs 4 s per case with the default weights only (no grid; for CI and the notebook),
+``--quick`` runs 4 s per case with the default weights only (no grid; for CI and the notebook), ``--no-grid``
+keeps the full duration with default weights, ``--period``/``--radius-mm`` change the final runs' path (the
+README's faster stress case: ``--no-grid --period 4 --radius-mm 50``),
 ``--json PATH`` writes every figure, ``--plot PATH`` draws the paper-style comparison (one panel per model,
 reference dashed, trajectory, MPC plans in grey).
 """
@@ -20,7 +22,6 @@ reference dashed, trajectory, MPC plans in grey).
 from __future__ import annotations
 
 import argparse
-import itertools
 import json
 import time
 from pathlib import Path
@@ -35,16 +36,18 @@ from gnnmpc_lite.tracking import blas_threads, make_reference, run_tracking
 
 ROOT = Path(__file__).resolve().parents[1]
 
-#: Cost-weight grid searched on the circle for every model (9 closed-loop runs each).
-GRID = {"q_pos": (3e3, 1e4, 3e4), "rate": (0.1, 0.3, 1.0)}
+#: Cost weights tried on the circle for every model: ``q_pos`` at the default rate, then ``rate`` at the default
+#: ``q_pos`` (a coordinate search through TRUNK_TUNING's q_pos 1e4, rate 0.3; 5 closed-loop runs each).
+GRID = [{"q_pos": 3e3, "rate": 0.3}, {"q_pos": 1e4, "rate": 0.3}, {"q_pos": 3e4, "rate": 0.3},
+        {"q_pos": 1e4, "rate": 0.1}, {"q_pos": 1e4, "rate": 1.0}]
 
 
-def run_case(model, shape, seconds, tuning, plan_every=20):
+def run_case(model, shape, seconds, tuning, plan_every=20, radius_mm=40.0, period=10.0):
     """One closed-loop run of ``model``'s MPC on a fresh ``TrunkSim``; returns ``(summary, TrackingResult)``."""
     from gnnmpc_lite.sim.trunk import TrunkSim
 
     plant = TrunkSim()
-    ref = make_reference(shape, 40.0, 10.0, seconds, plant.rest_state(), plant.dt)
+    ref = make_reference(shape, radius_mm, period, seconds, plant.rest_state(), plant.dt)
     ctrl = controller_for(model, plant, ref, **tuning)
     res = run_tracking(plant, ctrl, ref, seconds, plan_every=plan_every)
     s = res.summary()
@@ -57,8 +60,9 @@ def run_case(model, shape, seconds, tuning, plan_every=20):
 def tune(model, seconds, log):
     """Grid :data:`GRID` on the circle; returns ``(best tuning, rows)``."""
     rows = []
-    for q, rate in itertools.product(GRID["q_pos"], GRID["rate"]):
-        s, _ = run_case(model, "circle", seconds, {"q_pos": q, "rate": rate}, plan_every=0)
+    for point in GRID:
+        q, rate = point["q_pos"], point["rate"]
+        s, _ = run_case(model, "circle", seconds, point, plan_every=0)
         rows.append({"q_pos": q, "rate": rate, **s})
         log(f"    q_pos {q:8.0f}  rate {rate:4.1f}: circle mean {s['mean_error_mm']:7.2f} mm, "
             f"max {s['max_error_mm']:7.2f} mm, fails {s['qp_failures']}")
@@ -88,7 +92,7 @@ def plot(results, path):
             s = rec[shape]
             ax.set_title(f"{label}\n{s['mean_error_mm']:.2f} mm mean" if i == 0 else f"{s['mean_error_mm']:.2f} mm mean",
                          fontsize=9)
-            ax.set_aspect("equal", adjustable="datalim")
+            ax.set_aspect("equal", adjustable="box")
             lim = 70
             ax.set_xlim(-lim, lim), ax.set_ylim(-lim, lim)
             ax.tick_params(labelsize=7)
@@ -106,6 +110,9 @@ def main(argv=None) -> int:
     parser.add_argument("--eval", type=Path, default=ROOT / "data" / "trunk_eval.npz", help="held-out windows")
     parser.add_argument("--quick", action="store_true", help="4 s per case, default weights, no grid")
     parser.add_argument("--only", default=None, help="only the models whose label contains this text")
+    parser.add_argument("--no-grid", action="store_true", help="default weights for every model (no tuning runs)")
+    parser.add_argument("--radius-mm", type=float, default=40.0, help="circle radius / half-width of the eight")
+    parser.add_argument("--period", type=float, default=10.0, help="seconds per lap of the final runs")
     parser.add_argument("--json", type=Path, default=None, help="write every figure here")
     parser.add_argument("--plot", type=Path, default=None, help="write the comparison plot (PNG) here")
     args = parser.parse_args(argv)
@@ -120,20 +127,20 @@ def main(argv=None) -> int:
     log(f"dgemm {gflops:.1f} GFLOP/s (one thread)")
     table = table_one([p for _, p in models], args.eval)
     log("Table I (open loop, 1 s, end effector)\n" + format_table(table))
-    seconds, tune_s = (4.0, None) if args.quick else (20.0, 10.0)
+    seconds, tune_s = (4.0, None) if args.quick else (10.0, 6.0)
     results = {}
     for (label, path), row in zip(models, table):
         model = load_any(path)
         log(f"{label}:")
         t0 = time.perf_counter()
-        if tune_s is None:
+        if tune_s is None or args.no_grid:
             best, grid = {}, []
         else:
             best, grid = tune(model, tune_s, log)
         rec = {"open_loop_mm": row["mean_mm"], "open_loop_std_mm": row["std_mm"], "tuning": best, "grid": grid,
                "runs": {}}
         for shape in ("circle", "figure8"):
-            s, res = run_case(model, shape, seconds, best)
+            s, res = run_case(model, shape, seconds, best, radius_mm=args.radius_mm, period=args.period)
             rec[shape], rec["runs"][shape] = s, res
             log(f"    {shape:<8} mean {s['mean_error_mm']:7.2f}  max {s['max_error_mm']:7.2f} mm  step median "
                 f"{s['step_time_median_ms']:6.2f}  p95 {s['step_time_p95_ms']:6.2f} ms  fails {s['qp_failures']}")
