@@ -88,3 +88,15 @@ def test_short_closed_loop_per_baseline_finite_inputs_within_bounds(name):
     x_bad = np.full((plant.rest_state().shape), np.nan)
     u = ctrl.step(x_bad)
     assert np.all(np.isfinite(u)) and np.all(u >= plant.u_min) and np.all(u <= plant.u_max)
+
+
+def test_shipped_baselines_reproduce_the_readme_table_one():
+    from gnnmpc_lite.baselines.table import table_one
+
+    readme = {"trunk_mlp.npz": (2.59, 1.17), "trunk_koopman.npz": (1.13, 0.38), "trunk_ssm_orth.npz": (0.87, 0.41),
+              "trunk_ssm_opt.npz": (0.87, 0.41)}
+    rows = {r["file"]: r for r in table_one([DATA / f for f in readme], DATA / "trunk_eval.npz")}
+    for name, (mean, std) in readme.items():
+        assert rows[name]["windows"] == 100
+        assert rows[name]["mean_mm"] == pytest.approx(mean, abs=0.006) and rows[name]["std_mm"] == pytest.approx(std, abs=0.006)
+    assert load_any(DATA / "trunk_koopman.npz").nx == 325
