@@ -31,7 +31,8 @@ def label_of(model) -> str:
 
 
 def table_one(model_paths, data_path, window_s: float = 1.0) -> list[dict]:
-    """One row per model file: ``label, file, windows, mean_mm, std_mm, paper`` (paper entry or ``None``)."""
+    """One row per model file: ``label, file, windows, mean_mm, std_mm, paper`` (paper entry or ``None``) and
+    ``rmse_mm (W,)``. A model whose ``dt`` differs from the dataset's is refused by name."""
     from ..data import load_dataset, open_loop_rmse, windows
     from ..io import load_any
 
@@ -40,6 +41,8 @@ def table_one(model_paths, data_path, window_s: float = 1.0) -> list[dict]:
     rows = []
     for path in model_paths:
         model = load_any(path)
+        if abs(model.dt - ds.dt) > 1e-9 * ds.dt:
+            raise ValueError(f"model {path} has dt={model.dt} s but dataset {data_path} has dt={ds.dt} s")
         view = model.plant_view() if hasattr(model, "plant_view") else model
         e = 1e3 * open_loop_rmse(view, xs, us)
         label = label_of(model)
