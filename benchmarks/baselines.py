@@ -52,6 +52,9 @@ def run_case(model, shape, seconds, tuning, plan_every=20, radius_mm=40.0, perio
     res = run_tracking(plant, ctrl, ref, seconds, plan_every=plan_every)
     s = res.summary()
     s["cpu_median_ms"] = float(np.median(1e3 * res.timings["cpu"]))
+    d = res.x[:, res.node, :3] - res.x_ref[:, res.node, :3]
+    s["mean_xy_error_mm"] = float(np.mean(1e3 * np.hypot(d[:, 0], d[:, 1])))
+    s["mean_z_error_mm"] = float(np.mean(1e3 * np.abs(d[:, 2])))
     if not np.all(np.isfinite(res.x)):
         s["mean_error_mm"] = s["max_error_mm"] = float("inf")
     return s, res
@@ -142,7 +145,8 @@ def main(argv=None) -> int:
         for shape in ("circle", "figure8"):
             s, res = run_case(model, shape, seconds, best, radius_mm=args.radius_mm, period=args.period)
             rec[shape], rec["runs"][shape] = s, res
-            log(f"    {shape:<8} mean {s['mean_error_mm']:7.2f}  max {s['max_error_mm']:7.2f} mm  step median "
+            log(f"    {shape:<8} mean {s['mean_error_mm']:7.2f}  xy {s['mean_xy_error_mm']:5.2f}  |z| "
+                f"{s['mean_z_error_mm']:5.2f}  max {s['max_error_mm']:7.2f} mm  step median "
                 f"{s['step_time_median_ms']:6.2f}  p95 {s['step_time_p95_ms']:6.2f} ms  fails {s['qp_failures']}")
         log(f"    ({time.perf_counter() - t0:.0f} s)")
         results[label] = rec
