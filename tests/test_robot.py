@@ -161,8 +161,29 @@ def test_enter_holds_the_present_position_before_torque_on():
     for s in port.servos.values():  # a stale goal left in RAM from an earlier session
         s.memory[116:120] = (3500).to_bytes(4, "little")
     with robot:
+        assert all(torques(port))
+        port.clock.sleep(0.5)  # let virtual time pass: a servo chasing the stale goal would be ~1450 ticks away
         assert [port.servos[i].position_at(port.clock.now()) for i in range(1, 7)] == [2048] * 6
+        np.testing.assert_array_equal(goals(port), 2048)
         assert port.servos[1].peek("operating_mode") == 4
+
+
+def test_enter_failing_partway_turns_off_the_motors_already_energised():
+    robot, port, _ = make_robot()
+    energised = []  # torque state of motors 1-3 at the moment motor 4 refuses
+    write = port.servos[4].write
+
+    def refuse_torque_on(address, data, now):  # motor 4 answers torque-on with an Access Error
+        if address == 64 and bytes(data) == b"\x01":
+            energised.append([port.servos[i].torque_enabled for i in (1, 2, 3)])
+            return 0x07
+        return write(address, data, now)
+
+    port.servos[4].write = refuse_torque_on
+    with pytest.raises(P.AccessError, match="ID 4"):
+        robot.__enter__()
+    assert energised and all(energised[0])  # the failure really came after motors 1-3 were on
+    assert not any(torques(port)) and not robot._entered
 
 
 def test_reset_ramps_back_to_rest_within_the_rate_limit():
@@ -245,3 +266,77 @@ def test_misuse_is_refused():
         TrunkRobot(robot.bus, mocap, rate=1.0)
     assert (robot.nu, robot.dt, robot.n_node) == (6, 0.01, 2)
     np.testing.assert_array_equal(robot.u_max, LIMITS)
+
+
+class GlitchMocap(LineMocap):
+    """LineMocap whose timestamp is replaced by ``bad`` on the reads listed in ``glitch_reads``."""
+
+    def __init__(self, clock, bad, glitch_reads):
+        super().__init__(clock)
+        self.bad, self.glitch_reads, self.reads = bad, set(glitch_reads), 0
+
+    def read(self):
+        p, t = super().read()
+        self.reads += 1
+        return (p, self.bad) if self.reads in self.glitch_reads else (p, t)
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf, "12.0s"])
+def test_a_bad_mocap_timestamp_raises_and_later_good_frames_give_the_true_velocity(bad):
+    port = FakeSerialPort()
+    bus = DynamixelBus(port, clock=port.clock.now)
+    mocap = GlitchMocap(port.clock, bad, glitch_reads=[3])  # read 1: reset, 2: first step, 3: the glitch
+    robot = TrunkRobot(bus, mocap, clock=port.clock.now, sleep=port.clock.sleep, settle_time=0.02, velocity_tau=0.0)
+    with robot:
+        robot.reset()
+        robot.step(np.zeros(6))
+        with pytest.raises(MocapError, match="timestamp"):
+            robot.step(np.zeros(6))
+        for _ in range(3):
+            x = robot.step(np.zeros(6))
+            assert np.all(np.isfinite(x))
+            np.testing.assert_allclose(x[0, 3:], mocap.velocity, atol=1e-9)  # raw differences (tau = 0)
+    assert not any(torques(port))
+    mocap = GlitchMocap(port.clock, bad, glitch_reads=[1])
+    robot = TrunkRobot(bus, mocap, clock=port.clock.now, sleep=port.clock.sleep, settle_time=0.02)
+    with pytest.raises(MocapError, match="timestamp"):
+        with robot:
+            robot.reset()
+
+
+@pytest.mark.parametrize("offset_deg", [720.0, -720.0, 81.0 + 5.0 + 1.0])
+def test_rest_angles_too_far_from_the_present_angles_are_refused_before_any_motion(offset_deg):
+    """rest = present + 720 deg would wind motor 2 two turns in reset(); refused on enter, torque never on."""
+    rest = np.full(6, 2048 * DEG_PER_TICK)
+    rest[1] += offset_deg  # motor ID 2 (limits -/+81 deg, margin 5 deg)
+    robot, port, _ = make_robot(rest_angles=rest)
+    seen_torque = []
+    port.clock.listeners.append(lambda a, b: seen_torque.append(any(torques(port))))
+    with pytest.raises(ValueError, match=r"ID 2: .* allowed \[-86.0, \+86.0\]"):
+        with robot:
+            robot.reset()
+    assert not any(torques(port)) and not any(seen_torque)
+    assert [port.servos[i].position_at(port.clock.now()) for i in range(1, 7)] == [2048] * 6
+    np.testing.assert_array_equal(goals(port), 2048)
+
+
+def test_rest_angles_within_the_limits_plus_margin_are_accepted_and_ramped():
+    rest = np.full(6, 2048 * DEG_PER_TICK)
+    rest[1] += 84.0  # 84 deg from the present angle: inside 81 + 5
+    robot, port, _ = make_robot(rest_angles=rest)
+    with robot:
+        robot.reset()
+        assert goals(port)[1] == 2048 + np.rint(84.0 / DEG_PER_TICK)
+    rest[1] += 10.0  # 94 deg: refused by default, accepted with a wider margin
+    robot, port, _ = make_robot(rest_angles=rest, ramp_margin=15.0)
+    with robot:
+        robot.reset()
+    with pytest.raises(ValueError, match="ramp_margin"):
+        make_robot(ramp_margin=-1.0)
+
+
+@pytest.mark.parametrize("name, value", [("verify_retries", -1), ("max_stale", -1), ("verify_retries", 1.5),
+                                         ("max_stale", True)])
+def test_retry_and_stale_counts_must_be_non_negative_ints(name, value):
+    with pytest.raises(ValueError, match=f"`{name}` must be an int >= 0"):
+        make_robot(**{name: value})

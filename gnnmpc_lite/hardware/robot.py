@@ -16,11 +16,22 @@ Per control step (period ``dt``, fixed-rate schedule :math:`t_k = t_0 + k\,dt`):
              v_k = v_{k-1} + \alpha_k (\tilde v_k - v_{k-1}), \qquad \alpha_k = \frac{s_k - s_{k-1}}{\tau_v + s_k - s_{k-1}},
 
    a first-order low-pass (time constant :math:`\tau_v`, ``velocity_tau``; 0 gives raw differences). A frame whose
-   timestamp did not advance keeps the previous velocity; more than ``max_stale`` of them in a row raise.
+   timestamp did not advance keeps the previous velocity; more than ``max_stale`` of them in a row raise. A frame
+   with a non-finite position or timestamp raises :class:`MocapError` and leaves the filter untouched, so the next
+   good frame differences against the last good one (one bad frame never poisons later velocities).
 
 Safety: torque is enabled on ``__enter__`` only after Goal Position was set to Present Position (no jump), and
-disabled on ``__exit__`` for every motor even when the body raised; a non-finite input is refused before anything
-is written.
+disabled on ``__exit__`` for every motor even when the body raised (and on ``__enter__`` itself if any motor fails
+partway); a non-finite input is refused before anything is written.
+
+Reset distance. ``reset`` ramps every motor from where it is to its rest angle. It never ramps further than
+``step`` could have moved it: on ``__enter__``, with torque still off, each motor's present offset from its rest
+angle must lie inside its offset limits widened by ``ramp_margin`` (default 5 deg, one rate-limited step),
+
+.. math::  u_{\min,j} - m \le \theta_j - \theta^{\mathrm{rest}}_j \le u_{\max,j} + m,
+
+otherwise ``__enter__`` raises ``ValueError`` naming the motors before any motor is energised (a ``rest_angles``
+typo such as ``present + 720`` would otherwise wind the tendons two turns).
 """
 
 from __future__ import annotations
@@ -76,6 +87,13 @@ class TrunkRobot:
         Offset limits in degrees (default -/+ (51, 81, 31, 81, 31, 51)).
     rate_limit : float
         Largest change of the commanded offset per step, degrees (default 5; ``inf`` disables it).
+    ramp_margin : float
+        Degrees beyond the offset limits that a motor's present angle may lie from its rest angle on ``__enter__``
+        (default 5; see "Reset distance" above). ``inf`` disables the check.
+    max_stale : int
+        Mocap frames in a row whose timestamp did not advance before :class:`MocapError` (default 5, >= 0).
+    verify_retries : int
+        Re-sends of a goal write whose read-back disagrees (default 2, >= 0).
     velocity_tau : float
         Time constant of the velocity low-pass in seconds (default 0.01).
     settle_time : float
@@ -94,7 +112,7 @@ class TrunkRobot:
     nu = 6
 
     def __init__(self, bus, mocap, *, ids=(1, 2, 3, 4, 5, 6), dt=0.01, rest_angles=None, u_min=None, u_max=None,
-                 rate_limit=5.0, velocity_tau=0.01, settle_time=1.0, operating_mode=OperatingMode.EXTENDED_POSITION,
+                 rate_limit=5.0, ramp_margin=5.0, velocity_tau=0.01, settle_time=1.0, operating_mode=OperatingMode.EXTENDED_POSITION,
                  on_reset=None, clock=None, sleep=None, n_node=None, max_stale=5, verify_retries=2,
                  model_number=XM540_W270_MODEL_NUMBER, **kwargs):
         reject_unknown(kwargs, "TrunkRobot")
@@ -115,6 +133,12 @@ class TrunkRobot:
         self.rate_limit = float(rate_limit)
         if not self.rate_limit > 0:
             raise ValueError(f"`rate_limit` must be > 0 degrees per step, got {rate_limit}")
+        self.ramp_margin = float(ramp_margin)
+        if not self.ramp_margin >= 0:  # also refuses NaN
+            raise ValueError(f"`ramp_margin` must be >= 0 degrees, got {ramp_margin}")
+        for name, v in (("max_stale", max_stale), ("verify_retries", verify_retries)):
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 0:
+                raise ValueError(f"`{name}` must be an int >= 0, got {v!r}")
         self.rest_angles = None if rest_angles is None else as_float_array(rest_angles, "rest_angles", (self.nu,))
         self.velocity_tau, self.settle_time = float(velocity_tau), float(settle_time)
         self.operating_mode, self.model_number = int(operating_mode), model_number
@@ -141,6 +165,7 @@ class TrunkRobot:
         Returns the state (M, 6) with zero velocity.
         """
         self._require_entered()
+        self._check_reset_distance(self.command)  # holds after __enter__'s check: step keeps it (defence in depth)
         self._deadline = self.clock()
         while np.any(self.command != 0.0):
             self._apply(self.command - np.clip(self.command, -self.rate_limit, self.rate_limit))
@@ -171,6 +196,17 @@ class TrunkRobot:
         return self._observe()
 
     # ------------------------------------------------------------------ internals
+    def _check_reset_distance(self, offsets: np.ndarray) -> None:
+        """Refuse offsets (deg) from rest outside ``[u_min - ramp_margin, u_max + ramp_margin]`` by motor ID."""
+        lo, hi = self.u_min - self.ramp_margin, self.u_max + self.ramp_margin
+        bad = np.flatnonzero((offsets < lo) | (offsets > hi))
+        if bad.size:
+            parts = "; ".join(f"ID {self.ids[j]}: {offsets[j]:+.1f} deg, allowed [{lo[j]:+.1f}, {hi[j]:+.1f}]"
+                              for j in bad)
+            raise ValueError("present angle too far from `rest_angles` (offset limits widened by `ramp_margin`="
+                             f"{self.ramp_margin:g} deg); reset() would ramp it there: {parts}. Check `rest_angles` "
+                             "(absolute degrees) or move the motor closer first")
+
     def _require_entered(self):
         if not self._entered:
             raise RuntimeError("TrunkRobot must be used as a context manager: `with TrunkRobot(...) as robot:`")
@@ -209,13 +245,22 @@ class TrunkRobot:
 
     def _read_mocap(self):
         p, s = self.mocap.read()
-        p = np.array(p, dtype=np.float64)
+        try:
+            p = np.array(p, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise MocapError(f"mocap positions must be a real (M, 3) array, got {type(p).__name__}") from None
         if p.ndim != 2 or p.shape[1] != 3 or (self._n_node is not None and p.shape[0] != self._n_node):
             raise MocapError(f"mocap positions must have shape (M, 3) with M={self._n_node}, got {p.shape}")
         if not np.all(np.isfinite(p)):
             raise MocapError(f"mocap lost node(s) {np.where(~np.all(np.isfinite(p), axis=1))[0].tolist()}")
+        try:
+            s = float(s)
+        except (TypeError, ValueError):
+            raise MocapError(f"mocap timestamp must be a real number of seconds, got {s!r}") from None
+        if not math.isfinite(s):
+            raise MocapError(f"mocap timestamp must be finite, got {s}")
         self._n_node = p.shape[0]
-        return p, float(s)
+        return p, s
 
     def _observe(self) -> np.ndarray:
         p, s = self._read_mocap()
@@ -245,6 +290,7 @@ class TrunkRobot:
             if self.rest_angles is None:
                 self.rest_angles = present * DEG_PER_TICK
             self._rest_ticks = np.rint(self.rest_angles / DEG_PER_TICK).astype(np.int64)
+            self._check_reset_distance((present - self._rest_ticks) * DEG_PER_TICK)  # before any motor is energised
             speed = self.rate_limit / self.dt * 60.0 / 360.0  # rpm that the rate limit allows
             profile = 0 if not np.isfinite(speed) else int(min(max(rpm_to_velocity(speed), 1), 32767))
             for i, p in zip(self.ids, present):
