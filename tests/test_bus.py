@@ -1,4 +1,9 @@
-"""DynamixelBus against simulated servos: instructions, named errors, and fault injection (never a wrong value)."""
+"""DynamixelBus against simulated servos: instructions, named errors, and fault injection (never a wrong value).
+
+Oracles: the servos' memory (set directly, read back by the bus), and the servo side's own CRC-16
+(``fake.servo_crc16``, written separately from ``protocol.crc16``): a CRC bug in the protocol layer fails these
+tests (``test_a_crc_bug_in_the_protocol_layer_is_caught_by_the_servos``).
+"""
 
 import subprocess
 import sys
@@ -94,6 +99,11 @@ def test_a_short_delay_costs_time_but_no_retry():
     assert bus.stats["retries"] == 0 and port.clock.now() - t0 == pytest.approx(0.005)
 
 
+def harmful(faults):
+    """The faults that can fail an attempt (garbage before a reply is skipped by the scanner without a retry)."""
+    return [f for f in faults if f != "garbage"]
+
+
 values_strategy = st.integers(-2**31, 2**31 - 1)
 faults_strategy = st.lists(st.sampled_from(FAULT_KINDS), max_size=6)
 
@@ -107,7 +117,7 @@ def test_read_under_injected_faults_is_right_or_raises(faults, value, seed):
     try:
         got = bus.read_field(2, "goal_position")
     except P.CommunicationError:
-        assert len(faults) > bus.retries  # only when more faults were queued than retries could absorb
+        assert len(harmful(faults)) > bus.retries  # only when more faults were queued than retries could absorb
         return
     assert got == value
 
@@ -123,6 +133,8 @@ def test_sync_read_under_injected_faults_is_right_or_raises(faults, vals, seed):
     try:
         got = bus.sync_read_fields(["goal_position"], ids)["goal_position"]
     except P.CommunicationError:
+        # every failed attempt used up at least one harmful fault, so raising needs more than `retries` of them
+        assert len(harmful(faults)) > bus.retries, faults
         return
     assert got.tolist() == vals
 
@@ -135,7 +147,9 @@ def test_acknowledged_write_under_faults_is_done_or_raises(faults, value, seed):
     try:
         bus.write_field(3, "goal_position", value)
     except P.CommunicationError:
-        return  # the write may or may not have landed: the caller is told it is not confirmed
+        # the write may or may not have landed: the caller is told it is not confirmed; it takes > retries faults
+        assert len(harmful(faults)) > bus.retries, faults
+        return
     assert port.servos[3].peek("goal_position") == value
 
 
@@ -189,6 +203,8 @@ def test_constructor_refuses_bad_arguments():
     port = FakeSerialPort(ids=(1,))
     with pytest.raises(ValueError, match="timeout"):
         DynamixelBus(port, timeout=0)
+    with pytest.raises(TypeError, match="`timeout` must be a number of seconds, got str 'a'"):
+        DynamixelBus(port, timeout="a")
     with pytest.raises(ValueError, match="retries"):
         DynamixelBus(port, retries=-1)
     with pytest.raises(TypeError, match="unexpected keyword"):
@@ -207,3 +223,19 @@ def test_importing_the_package_does_not_import_pyserial():
     code = "import sys, gnnmpc_lite, gnnmpc_lite.hardware; print('serial' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "False"
+
+
+def test_a_crc_bug_in_the_protocol_layer_is_caught_by_the_servos(monkeypatch):
+    """The fake servos check and frame with their own CRC: a wrong ``protocol.crc16`` cannot agree with itself."""
+    from gnnmpc_lite.hardware import fake
+
+    port, bus = make()
+    data = bytes(range(40))
+    assert fake.servo_crc16(data) == P.crc16(data)  # the two implementations agree on the right polynomial
+    assert bus.ping(1) == (1120, 48)
+    monkeypatch.setattr(P, "crc16", lambda b: fake.servo_crc16(b) ^ 0x0001)  # a one-bit CRC bug
+    with pytest.raises(P.CommunicationError):
+        bus.ping(1)
+    replies = [pkt for _, direction, pkt, _ in port.log if direction == "rx"][-bus.retries - 1:]
+    assert [pkt[8] for pkt in replies] == [0x03] * (bus.retries + 1)  # the servo answered CRC Error each time
+    assert bus.stats["bad_packets"] > 0

@@ -173,3 +173,20 @@ def test_bad_arguments_are_refused_by_name():
         P.sync_write_packet(116, 4, {1: b"\x00\x00"})
     with pytest.raises(ValueError, match="ids"):
         P.sync_read_packet(132, 4, [1, 0xFE])
+
+
+@pytest.mark.parametrize("build, exc, match", [
+    (lambda: P.read_packet(1, -1, 4), ValueError, r"`address` must be in 0..65535.*got -1"),
+    (lambda: P.read_packet(1, 70000, 4), ValueError, r"`address` must be in 0..65535.*got 70000"),
+    (lambda: P.read_packet(1, 132, 0), ValueError, r"`length` must be in 1..65535.*got 0"),
+    (lambda: P.read_packet(1, 132, 1.5), TypeError, r"`length` must be an int, got float 1.5"),
+    (lambda: P.read_packet(1, 132.0, 4), TypeError, r"`address` must be an int"),
+    (lambda: P.write_packet(1, 2**16, b"\x00"), ValueError, r"`address`"),
+    (lambda: P.sync_read_packet(132, -4, [1]), ValueError, r"`length`"),
+    (lambda: P.sync_write_packet(-1, 4, {1: b"\x00" * 4}), ValueError, r"`address`"),
+    (lambda: P.bulk_read_packet([(1, 144, True)]), TypeError, r"`length` must be an int"),
+])
+def test_addresses_and_lengths_outside_two_bytes_are_refused_by_name(build, exc, match):
+    """Before: OverflowError for -1 or 70000, and length 1.5 silently truncated to 1."""
+    with pytest.raises(exc, match=match):
+        build()

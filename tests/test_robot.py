@@ -310,8 +310,13 @@ def test_rest_angles_too_far_from_the_present_angles_are_refused_before_any_moti
     rest = np.full(6, 2048 * DEG_PER_TICK)
     rest[1] += offset_deg  # motor ID 2 (limits -/+81 deg, margin 5 deg)
     robot, port, _ = make_robot(rest_angles=rest)
-    seen_torque = []
-    port.clock.listeners.append(lambda a, b: seen_torque.append(any(torques(port))))
+    seen_torque = []  # every torque-on write any servo accepts
+    for servo in port.servos.values():
+        def spy(address, data, now, _write=servo.write):
+            err = _write(address, data, now)
+            seen_torque.append(err == 0 and address <= 64 < address + len(data) and data[64 - address] == 1)
+            return err
+        servo.write = spy
     with pytest.raises(ValueError, match=r"ID 2: .* allowed \[-86.0, \+86.0\]"):
         with robot:
             robot.reset()

@@ -61,6 +61,8 @@ class DynamixelBus:
         reject_unknown(kwargs, "DynamixelBus")
         if not (callable(getattr(port, "read", None)) and callable(getattr(port, "write", None))):
             raise TypeError(f"`port` must have read(n) and write(b), got {type(port).__name__}")
+        if isinstance(timeout, bool) or not isinstance(timeout, (int, float, np.integer, np.floating)):
+            raise TypeError(f"`timeout` must be a number of seconds, got {type(timeout).__name__} {timeout!r}")
         if not (np.isfinite(timeout) and timeout > 0):
             raise ValueError(f"`timeout` must be a positive number of seconds, got {timeout}")
         if isinstance(retries, bool) or not isinstance(retries, int) or retries < 0:

@@ -24,6 +24,11 @@ random with probabilities :class:`Faults` (seeded):
 
 A single byte error is always caught by CRC-16 (it detects every burst of up to 16 bits); multi-byte errors slip
 through with probability 2^-16 and are not modelled.
+
+CRC oracle. The servo side checks and frames packets with its *own* CRC-16 (:func:`servo_crc16`: a table built by
+bit-by-bit polynomial division, written separately from ``protocol.crc16``), so a CRC bug in the protocol layer
+makes every bus and robot test against these servos fail instead of agreeing with itself. Byte stuffing is shared
+(``protocol.stuff``/``unstuff``); those are held by the e-manual examples in ``tests/test_protocol.py``.
 """
 
 from __future__ import annotations
@@ -36,6 +41,38 @@ from . import protocol as P
 from .fake_servo import FakeXM540
 
 __all__ = ["VirtualClock", "Faults", "FakeSerialPort", "FAULT_KINDS", "FakeXM540"]
+
+def _division_table(poly: int = 0x8005) -> tuple[int, ...]:
+    """``T[i]``: remainder of :math:`i(x) x^{16}` divided by the generator, bit by bit (MSB first)."""
+    out = []
+    for i in range(256):
+        reg = 0
+        for bit in range(7, -1, -1):  # feed the 8 message bits of i, then the division by x^16 is implicit
+            feedback = ((reg >> 15) ^ (i >> bit)) & 1
+            reg = (reg << 1) & 0xFFFF
+            if feedback:
+                reg ^= poly
+        out.append(reg)
+    return tuple(out)
+
+
+_SERVO_CRC_TABLE = _division_table()
+
+
+def servo_crc16(data: bytes) -> int:
+    """The servo side's CRC-16 (poly 0x8005, init 0, no reflection), independent of ``protocol.crc16``."""
+    reg = 0
+    for b in data:
+        reg = (_SERVO_CRC_TABLE[(reg >> 8) ^ b] ^ (reg << 8)) & 0xFFFF
+    return reg
+
+
+def _status_packet(dxl_id: int, error: int, params: bytes) -> bytes:
+    """A status packet framed by the servo side: ``FF FF FD 00 | ID | LEN | 55 | ERR | params | CRC``."""
+    body = P.stuff(bytes([0x55, error]) + bytes(params))
+    head = bytes([0xFF, 0xFF, 0xFD, 0x00, dxl_id]) + (len(body) + 2).to_bytes(2, "little")
+    return head + body + servo_crc16(head + body).to_bytes(2, "little")
+
 
 RX_FAULTS = ("drop_byte", "corrupt_byte", "bad_crc", "wrong_id", "delay", "garbage", "no_reply")
 TX_FAULTS = ("corrupt_tx", "drop_tx")
@@ -205,7 +242,7 @@ class FakeSerialPort:
         t_start = self.clock.now() + self.latency + len(packet) * self.byte_time
         dxl_id = packet[4]
         crc = packet[-2] | (packet[-1] << 8)
-        if P.crc16(packet[:-2]) != crc:
+        if servo_crc16(packet[:-2]) != crc:
             if dxl_id in self.servos:  # a unicast packet the servo could not trust
                 self._reply(self.servos[dxl_id].dxl_id, 0x03, b"", t_start)
             return
@@ -256,7 +293,7 @@ class FakeSerialPort:
             return t_start
         if fault == "wrong_id":
             dxl_id = self.foreign_id
-        pkt = bytearray(P.status_packet(dxl_id, error, data))
+        pkt = bytearray(_status_packet(dxl_id, error, data))
         if fault == "drop_byte":
             del pkt[int(self.rng.integers(0, len(pkt)))]
         elif fault == "corrupt_byte":

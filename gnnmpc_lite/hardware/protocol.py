@@ -22,6 +22,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from enum import IntEnum
 
+import numpy as np
+
 __all__ = [
     "BROADCAST_ID", "HEADER", "Instruction", "StatusPacket", "crc16", "stuff", "unstuff",
     "instruction_packet", "status_packet", "parse_status", "split_packet",
@@ -276,7 +278,12 @@ def parse_status(packet: bytes, *, raise_on_error: bool = True) -> StatusPacket:
 
 
 # --------------------------------------------------------------------------------------------------- builders
-def _u16(v: int) -> bytes:
+def _u16(v, name: str = "address", minimum: int = 0) -> bytes:
+    """``v`` as two little-endian bytes, refusing non-integers and values outside ``minimum .. 0xFFFF`` by name."""
+    if isinstance(v, bool) or not isinstance(v, (int, np.integer)):
+        raise TypeError(f"`{name}` must be an int, got {type(v).__name__} {v!r}")
+    if not minimum <= v <= 0xFFFF:
+        raise ValueError(f"`{name}` must be in {minimum}..65535 (two bytes), got {v}")
     return int(v).to_bytes(2, "little")
 
 
@@ -287,7 +294,7 @@ def ping_packet(dxl_id: int) -> bytes:
 
 def read_packet(dxl_id: int, address: int, length: int) -> bytes:
     """READ (0x02) ``length`` bytes from ``address``: params ``addr(2) | length(2)``."""
-    return instruction_packet(dxl_id, Instruction.READ, _u16(address) + _u16(length))
+    return instruction_packet(dxl_id, Instruction.READ, _u16(address) + _u16(length, "length", 1))
 
 
 def write_packet(dxl_id: int, address: int, data: bytes) -> bytes:
@@ -298,12 +305,13 @@ def write_packet(dxl_id: int, address: int, data: bytes) -> bytes:
 def sync_read_packet(address: int, length: int, ids) -> bytes:
     """SYNC READ (0x82), broadcast: params ``addr(2) | length(2) | id_1 ... id_n``; replies come in that order."""
     ids = [_check_id(i, "ids", allow_broadcast=False) for i in ids]
-    return instruction_packet(BROADCAST_ID, Instruction.SYNC_READ, _u16(address) + _u16(length) + bytes(ids))
+    return instruction_packet(BROADCAST_ID, Instruction.SYNC_READ,
+                              _u16(address) + _u16(length, "length", 1) + bytes(ids))
 
 
 def sync_write_packet(address: int, length: int, data: dict) -> bytes:
     """SYNC WRITE (0x83), broadcast: params ``addr(2) | length(2) | (id | data[id] (length bytes))...``."""
-    params = bytearray(_u16(address) + _u16(length))
+    params = bytearray(_u16(address) + _u16(length, "length", 1))
     for dxl_id, chunk in data.items():
         _check_id(dxl_id, "data key", allow_broadcast=False)
         if len(chunk) != length:
@@ -316,5 +324,6 @@ def bulk_read_packet(requests) -> bytes:
     """BULK READ (0x92), broadcast: params ``(id | addr(2) | length(2))...`` for ``requests = [(id, addr, len)]``."""
     params = bytearray()
     for dxl_id, address, length in requests:
-        params += bytes([_check_id(dxl_id, "requests id", allow_broadcast=False)]) + _u16(address) + _u16(length)
+        params += (bytes([_check_id(dxl_id, "requests id", allow_broadcast=False)]) + _u16(address)
+                   + _u16(length, "length", 1))
     return instruction_packet(BROADCAST_ID, Instruction.BULK_READ, bytes(params))
