@@ -21,7 +21,7 @@ from typing import Callable
 import numpy as np
 
 from ._checks import as_float_array
-from .io import load_arrays, save_arrays
+from .io import load_arrays, read_scalar, save_arrays
 
 __all__ = ["Dataset", "collect", "load_dataset", "one_step_samples", "windows", "open_loop_rmse"]
 
@@ -59,24 +59,47 @@ def _save(path, x, u, seeds, dt, meta) -> None:
 def load_dataset(path) -> Dataset:
     """Load and validate a dataset file written by :func:`collect`.
 
+    Checked: ``x (n, T+1, M, 6)`` and ``u (n, T, nu)`` real (float or integer, not bool or complex) and finite,
+    every dimension >= 1; ``seeds (n,)`` integers; ``dt`` one finite number > 0; ``meta`` a JSON object.
+
     Raises
     ------
+    FileNotFoundError
+        If ``path`` does not exist.
     ValueError
-        On a truncated, corrupted or foreign file, an unknown version, or inconsistent shapes.
+        On a truncated, corrupted or foreign file, an unknown version, or any of the checks above; the message
+        names the file.
     """
     a = load_arrays(path, fmt=DATASET_FORMAT, versions=(DATASET_VERSION,))
+    for key in ("x", "u", "seeds"):
+        if key not in a:
+            raise ValueError(f"{path}: dataset entry `{key}` is missing")
+    x, u, seeds = a["x"], a["u"], a["seeds"]
+    for key, arr, kinds in (("x", x, "fiu"), ("u", u, "fiu"), ("seeds", seeds, "iu")):
+        if arr.dtype.kind not in kinds:
+            raise ValueError(f"{path}: dataset entry `{key}` must be {'integer' if kinds == 'iu' else 'real'}, "
+                             f"got dtype {arr.dtype}")
+    dt = read_scalar(a, "dt", path)
+    if not (np.isfinite(dt) and dt > 0):
+        raise ValueError(f"{path}: dataset `dt` must be a finite number of seconds > 0, got {dt}")
     try:
-        x, u, seeds = a["x"], a["u"], a["seeds"]
-        dt, meta = float(a["dt"]), json.loads(str(a["meta"]))
-    except (KeyError, ValueError, json.JSONDecodeError) as exc:
-        raise ValueError(f"{path}: dataset entries missing or malformed: {exc!r}") from exc
+        meta = json.loads(read_scalar(a, "meta", path, "U"))
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{path}: dataset `meta` is not valid JSON: {exc}") from exc
+    if not isinstance(meta, dict):
+        raise ValueError(f"{path}: dataset `meta` must be a JSON object, got {type(meta).__name__}")
     n = x.shape[0] if x.ndim == 4 else -1
     if x.ndim != 4 or x.shape[-1] != 6 or u.ndim != 3 or u.shape[:2] != (n, x.shape[1] - 1) or seeds.shape != (n,):
         raise ValueError(f"{path}: inconsistent dataset shapes x {x.shape}, u {u.shape}, seeds {seeds.shape}; "
                          f"expected x (n, T+1, M, 6), u (n, T, nu), seeds (n,)")
+    if min(n, u.shape[1], x.shape[2], u.shape[2]) < 1:
+        raise ValueError(f"{path}: dataset has an empty dimension: x {x.shape}, u {u.shape} (need n, T, M, nu >= 1)")
+    x, u = x.astype(np.float64, copy=False), u.astype(np.float64, copy=False)
     if not (np.all(np.isfinite(x)) and np.all(np.isfinite(u))):
-        raise ValueError(f"{path}: dataset holds non-finite values")
-    return Dataset(x, u, seeds, dt, meta)
+        bad = sorted(set(np.flatnonzero(~np.isfinite(x).reshape(n, -1).all(axis=1)))
+                     | set(np.flatnonzero(~np.isfinite(u).reshape(n, -1).all(axis=1))))
+        raise ValueError(f"{path}: dataset holds non-finite values in trajectories {bad}")
+    return Dataset(x, u, seeds.astype(np.int64, copy=False), float(dt), meta)
 
 
 def collect(plant, signal: Callable[[int, np.random.Generator], np.ndarray], path, *, n_traj: int, steps: int,
@@ -86,7 +109,12 @@ def collect(plant, signal: Callable[[int, np.random.Generator], np.ndarray], pat
     Trajectory ``i`` uses seed ``seed + i`` for both ``plant.reset(seed=...)`` and the excitation signal, so it
     is reproducible on its own. After every trajectory the file is rewritten atomically; if ``path`` already
     holds a compatible partial collection (same ``seed``, ``steps``, ``dt`` and ``meta``), the finished
-    trajectories are kept and the collection resumes after them.
+    trajectories are kept and the collection resumes after them. A file holding more than ``n_traj`` is left
+    as it is and its first ``n_traj`` trajectories are returned.
+
+    A trajectory whose states are not finite or change shape (a diverged simulation, a lost sensor) is refused
+    before it is written: ``ValueError`` names its index and seed, and the file keeps the trajectories before it,
+    so a later call resumes there.
 
     Parameters
     ----------
@@ -117,7 +145,9 @@ def collect(plant, signal: Callable[[int, np.random.Generator], np.ndarray], pat
         if old.meta != meta or old.dt != float(plant.dt):
             raise ValueError(f"{path} holds a different collection (meta {old.meta}, dt {old.dt}); "
                              f"expected meta {meta}, dt {plant.dt}: remove it or choose another path")
-        xs, us, seeds = list(old.x[:n_traj]), list(old.u[:n_traj]), list(old.seeds[:n_traj])
+        if old.n_traj >= n_traj:
+            return Dataset(old.x[:n_traj], old.u[:n_traj], old.seeds[:n_traj], old.dt, old.meta)
+        xs, us, seeds = list(old.x), list(old.u), list(old.seeds)
     t0, done_before = time.perf_counter(), len(xs)
     for i in range(len(xs), n_traj):
         s = int(seed) + i
@@ -125,7 +155,16 @@ def collect(plant, signal: Callable[[int, np.random.Generator], np.ndarray], pat
         x = [np.asarray(plant.reset(seed=s), dtype=float)]
         for u in u_seq:
             x.append(np.asarray(plant.step(u), dtype=float))
-        xs.append(np.array(x)), us.append(u_seq), seeds.append(s)
+        shape = xs[0].shape[1:] if xs else x[0].shape
+        if len(shape) != 2 or shape[1] != 6 or any(xi.shape != shape for xi in x):
+            raise ValueError(f"trajectory {i} (seed {s}): plant states must all have shape (M, 6) = {shape}, got "
+                             f"{sorted({xi.shape for xi in x})}; {path} keeps the {len(xs)} trajectories before it")
+        x = np.array(x)
+        if not np.all(np.isfinite(x)):
+            k = int(np.flatnonzero(~np.isfinite(x).reshape(len(x), -1).all(axis=1))[0])
+            raise ValueError(f"trajectory {i} (seed {s}) has non-finite plant states from step {k} on (diverged?); "
+                             f"refused before writing: {path} keeps the {len(xs)} trajectories before it")
+        xs.append(x), us.append(u_seq), seeds.append(s)
         _save(path, np.array(xs), np.array(us), seeds, plant.dt, meta)
         if progress is not None:
             rate = (time.perf_counter() - t0) / (i + 1 - done_before)

@@ -11,7 +11,6 @@ import contextlib
 import json
 import os
 import tempfile
-import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -20,8 +19,8 @@ from .gnn import GNNConfig, GNNDynamics, Normalization
 from .graph import Graph
 from .mlp import MLP
 
-__all__ = ["save_model", "load_model", "save_arrays", "load_arrays", "atomic_open", "write_atomic", "MODEL_FORMAT",
-           "MODEL_VERSION"]
+__all__ = ["save_model", "load_model", "save_arrays", "load_arrays", "read_scalar", "atomic_open", "write_atomic",
+           "MODEL_FORMAT", "MODEL_VERSION"]
 
 MODEL_FORMAT = "gnnmpc-lite/model"
 MODEL_VERSION = 1
@@ -92,20 +91,46 @@ def load_arrays(path, *, fmt: str, versions: tuple[int, ...]) -> dict:
         If the file is truncated, corrupted, not an ``.npz``, of another format, or of an unknown version.
     """
     path = Path(path)
+    if path.is_dir():
+        raise ValueError(f"{path} is a directory; expected a {fmt} .npz file")
     if not path.is_file():
         raise FileNotFoundError(f"no such file: {path}")
+    with open(path, "rb") as fh:
+        magic = fh.read(4)
+    if magic not in (b"PK\x03\x04", b"PK\x05\x06"):
+        raise ValueError(f"{path} is not an .npz file (it does not start with the zip signature 'PK'; "
+                         f"first bytes {magic!r}): expected a {fmt} file written by gnnmpc-lite")
     try:
         with np.load(path, allow_pickle=False) as data:
             arrays = {key: data[key] for key in data.files}
-    except (zipfile.BadZipFile, EOFError, OSError, ValueError, KeyError) as exc:
-        raise ValueError(f"{path} is not a readable .npz file (truncated or corrupted?): {exc}") from exc
-    got = str(arrays.get("format", "<none>"))
+    except Exception as exc:  # noqa: BLE001 -- any failure to parse the bytes is a bad file, whatever zip/numpy raise
+        raise ValueError(f"{path} is not a readable .npz file (truncated or corrupted?): "
+                         f"{type(exc).__name__}: {exc}") from exc
+    tag = arrays.get("format")
+    got = str(tag) if tag is not None and tag.shape == () and tag.dtype.kind == "U" else "<none>"
     if got != fmt:
         raise ValueError(f"{path} is not a {fmt!r} file: its format tag is {got!r}")
-    version = int(arrays.get("version", -1))
-    if version not in versions:
-        raise ValueError(f"{path} has {fmt} version {version}; this gnnmpc-lite reads versions {list(versions)}")
+    version = arrays.get("version")
+    if version is None or version.shape != () or version.dtype.kind not in "iu":
+        shown = "missing" if version is None else f"{version.dtype} array of shape {version.shape}"
+        raise ValueError(f"{path}: `version` must be one integer, got {shown}")
+    if int(version) not in versions:
+        raise ValueError(f"{path} has {fmt} version {int(version)}; this gnnmpc-lite reads versions {list(versions)}")
     return arrays
+
+
+def read_scalar(arrays: dict, key: str, path, kinds: str = "f"):
+    """Entry ``key`` of a loaded file as a Python scalar, refusing a missing entry, any shape but (), or a dtype
+    kind outside ``kinds`` (``"f"`` float, ``"i"``/``"u"`` integer, ``"U"`` string) with a ``ValueError`` naming
+    the file. Integer entries are accepted where ``"f"`` is asked for."""
+    if key not in arrays:
+        raise ValueError(f"{path}: entry `{key}` is missing")
+    arr = arrays[key]
+    allowed = kinds + ("iu" if "f" in kinds else "")
+    if arr.shape != () or arr.dtype.kind not in allowed:
+        raise ValueError(f"{path}: entry `{key}` must be a single value of kind {kinds!r}, got {arr.dtype} array of "
+                         f"shape {arr.shape}")
+    return str(arr) if arr.dtype.kind == "U" else arr.item()
 
 
 def save_model(path, model: GNNDynamics) -> Path:
@@ -136,6 +161,9 @@ def save_model(path, model: GNNDynamics) -> Path:
         for layer, (w, b) in enumerate(zip(net.weights, net.biases)):
             arrays[f"{net_name}_W{layer}"] = w
             arrays[f"{net_name}_b{layer}"] = b
+    bad = [k for k, v in arrays.items() if np.asarray(v).dtype.kind == "f" and not np.all(np.isfinite(v))]
+    if bad:  # load_model would refuse the file: do not overwrite a good one with it
+        raise ValueError(f"refusing to save a model with non-finite entries in {', '.join(bad)} (diverged training?)")
     return save_arrays(path, arrays, fmt=MODEL_FORMAT, version=MODEL_VERSION)
 
 
@@ -149,20 +177,26 @@ def load_model(path) -> GNNDynamics:
     """
     a = load_arrays(path, fmt=MODEL_FORMAT, versions=(MODEL_VERSION,))
     try:
-        cfg_dict = json.loads(str(a["config"]))
+        cfg_dict = json.loads(read_scalar(a, "config", path, "U"))
         config = GNNConfig(psi_hidden=tuple(cfg_dict["psi_hidden"]), msg_dim=int(cfg_dict["msg_dim"]),
                            phi_hidden=tuple(cfg_dict["phi_hidden"]))
-        graph = Graph(a["senders"], a["receivers"], int(a["n_node"]))
+        nu, dt = read_scalar(a, "nu", path, "iu"), read_scalar(a, "dt", path)
+        n_node = read_scalar(a, "n_node", path, "iu")
+        if not (np.isfinite(dt) and dt > 0):
+            raise ValueError(f"`dt` must be a finite number > 0, got {dt}")
+        graph = Graph(a["senders"], a["receivers"], int(n_node))
         norm = Normalization(*(a[f"norm_{name}"] for name in Normalization.FIELDS))
         nets = {}
         for net_name, hidden in (("psi", config.psi_hidden), ("phi", config.phi_hidden)):
             n_layer = len(hidden) + 1
             nets[net_name] = MLP([a[f"{net_name}_W{i}"] for i in range(n_layer)],
                                  [a[f"{net_name}_b{i}"] for i in range(n_layer)])
-        model = GNNDynamics(graph, int(a["nu"]), float(a["dt"]), nets["psi"], nets["phi"], norm, config)
-    except (KeyError, TypeError, json.JSONDecodeError) as exc:
+        model = GNNDynamics(graph, int(nu), float(dt), nets["psi"], nets["phi"], norm, config)
+    except (KeyError, TypeError, AttributeError, IndexError, json.JSONDecodeError) as exc:
         raise ValueError(f"{path} is a {MODEL_FORMAT} file with missing or malformed entries: {exc!r}") from exc
     except ValueError as exc:
+        if str(exc).startswith(str(path)):
+            raise
         raise ValueError(f"{path} holds an inconsistent model: {exc}") from exc
     widths_ok = (model.psi.sizes[1:-1] == list(config.psi_hidden) and model.phi.sizes[1:-1] == list(config.phi_hidden)
                  and model.psi.n_out == config.msg_dim)

@@ -1,4 +1,8 @@
-"""Model files: bit-identical round trip, atomic writes, refusal of corrupt, foreign and future files."""
+"""Model files: bit-identical round trip, atomic writes, refusal of corrupt, foreign and future files.
+
+Oracle: the saved model itself (predictions compared bit for bit) and hand-made malformed files, each of which must
+raise ``ValueError`` naming the file (random bit flips and truncations: ``test_properties_files.py``).
+"""
 
 import os
 
@@ -69,8 +73,9 @@ def test_foreign_npz_and_non_npz_refused(tmp_path):
     with pytest.raises(ValueError, match="format tag is '<none>'"):
         load_model(tmp_path / "other.npz")
     (tmp_path / "text.npz").write_text("hello")
-    with pytest.raises(ValueError, match="not a readable .npz"):
+    with pytest.raises(ValueError, match="not an .npz file") as info:
         load_model(tmp_path / "text.npz")
+    assert "allow_pickle" not in str(info.value)  # advice about pickles is wrong for a text file
     with pytest.raises(FileNotFoundError):
         load_model(tmp_path / "missing.npz")
 
@@ -115,3 +120,84 @@ def test_atomic_open_leaves_the_old_file_when_the_writer_fails(tmp_path):
     assert target.read_bytes() == b"\x89PNG"
     with pytest.raises(TypeError, match="bytes or str"):
         write_atomic(target, 3)
+
+
+def _rewrite(path, **changes):
+    """Rewrite a model file with entries replaced (``None`` removes one), keeping its tags unless changed."""
+    arrays = dict(np.load(path, allow_pickle=False))
+    for key, val in changes.items():
+        if val is None:
+            arrays.pop(key)
+        else:
+            arrays[key] = val
+    np.savez(path, **arrays)
+
+
+def _central_directory_patch(data, offset, value):
+    """Set a 2-byte field (at ``offset`` in every central-directory entry) of a zip file."""
+    data = bytearray(data)
+    i = data.find(b"PK\x01\x02")
+    while i >= 0:
+        data[i + offset:i + offset + 2] = value.to_bytes(2, "little")
+        i = data.find(b"PK\x01\x02", i + 4)
+    return bytes(data)
+
+
+@pytest.mark.parametrize("case", ["npy file", "version shape (2,)", "version 'abc'", "version 1.9", "version bool",
+                                  "format tag array", "dt shape (2,)", "dt nan", "dt inf", "nu string",
+                                  "encrypted flag", "unknown compression", "directory"])
+def test_every_malformed_model_file_raises_value_error_naming_the_file(tmp_path, model, case):
+    path = save_model(tmp_path / "m.npz", model)
+    if case == "npy file":
+        np.save(tmp_path / "a.npy", np.arange(3))
+        path = (tmp_path / "a.npy").rename(tmp_path / "m.npz")
+    elif case.startswith("version"):
+        _rewrite(path, version={"version shape (2,)": np.array([1, 1]), "version 'abc'": np.array("abc"),
+                                "version 1.9": np.array(1.9), "version bool": np.array(True)}[case])
+    elif case == "format tag array":
+        _rewrite(path, format=np.array(["gnnmpc-lite/model"] * 2))
+    elif case.startswith("dt"):
+        _rewrite(path, dt={"dt shape (2,)": np.array([0.01, 0.01]), "dt nan": np.array(np.nan),
+                           "dt inf": np.array(np.inf)}[case])
+    elif case == "nu string":
+        _rewrite(path, nu=np.array("2"))
+    elif case == "encrypted flag":  # zipfile raises RuntimeError("... encrypted, password required ...")
+        path.write_bytes(_central_directory_patch(path.read_bytes(), 8, 1))
+    elif case == "unknown compression":  # zipfile raises NotImplementedError("That compression method ...")
+        path.write_bytes(_central_directory_patch(path.read_bytes(), 10, 99))
+    elif case == "directory":
+        path = tmp_path / "models"
+        path.mkdir()
+    with pytest.raises(ValueError, match=str(path)) as info:
+        load_model(path)
+    if case == "directory":
+        assert "is a directory" in str(info.value)
+
+
+def test_version_1_9_is_not_read_as_version_1(tmp_path, model):
+    path = save_model(tmp_path / "m.npz", model)
+    _rewrite(path, version=np.array(1.9))
+    with pytest.raises(ValueError, match="`version` must be one integer, got float64"):
+        load_model(path)
+
+
+def test_save_model_refuses_nan_weights_and_keeps_the_old_file(tmp_path, model):
+    path = save_model(tmp_path / "m.npz", model)
+    before = path.read_bytes()
+    model.phi.weights[1][0, 0] = np.nan
+    with pytest.raises(ValueError, match="non-finite entries in phi_W1"):
+        save_model(path, model)
+    assert path.read_bytes() == before
+    model.phi.weights[1][0, 0] = 0.0
+    model.norm.x_std = np.full(6, np.inf)
+    with pytest.raises(ValueError, match="norm_x_std"):
+        save_model(tmp_path / "other.npz", model)
+    assert not (tmp_path / "other.npz").exists()
+
+
+def test_load_model_refuses_weights_wider_than_the_stored_architecture(tmp_path, model):
+    """The weights alone form a valid model; only the stored config (psi_hidden 9, weights 8 wide) disagrees."""
+    path = save_model(tmp_path / "m.npz", model)
+    _rewrite(path, config=np.array('{"psi_hidden": [9], "msg_dim": 4, "phi_hidden": [16, 16]}'))
+    with pytest.raises(ValueError, match="do not match the stored architecture"):
+        load_model(path)

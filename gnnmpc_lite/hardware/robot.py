@@ -112,7 +112,8 @@ class TrunkRobot:
     nu = 6
 
     def __init__(self, bus, mocap, *, ids=(1, 2, 3, 4, 5, 6), dt=0.01, rest_angles=None, u_min=None, u_max=None,
-                 rate_limit=5.0, ramp_margin=5.0, velocity_tau=0.01, settle_time=1.0, operating_mode=OperatingMode.EXTENDED_POSITION,
+                 rate_limit=5.0, ramp_margin=5.0, velocity_tau=0.01, settle_time=1.0,
+                 operating_mode=OperatingMode.EXTENDED_POSITION,
                  on_reset=None, clock=None, sleep=None, n_node=None, max_stale=5, verify_retries=2,
                  model_number=XM540_W270_MODEL_NUMBER, **kwargs):
         reject_unknown(kwargs, "TrunkRobot")
