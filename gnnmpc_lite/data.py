@@ -96,8 +96,8 @@ def load_dataset(path) -> Dataset:
         raise ValueError(f"{path}: dataset has an empty dimension: x {x.shape}, u {u.shape} (need n, T, M, nu >= 1)")
     x, u = x.astype(np.float64, copy=False), u.astype(np.float64, copy=False)
     if not (np.all(np.isfinite(x)) and np.all(np.isfinite(u))):
-        bad = sorted(set(np.flatnonzero(~np.isfinite(x).reshape(n, -1).all(axis=1)))
-                     | set(np.flatnonzero(~np.isfinite(u).reshape(n, -1).all(axis=1))))
+        bad = np.flatnonzero(~(np.isfinite(x).reshape(n, -1).all(axis=1) & np.isfinite(u).reshape(n, -1).all(axis=1)))
+        bad = bad.tolist()
         raise ValueError(f"{path}: dataset holds non-finite values in trajectories {bad}")
     return Dataset(x, u, seeds.astype(np.int64, copy=False), float(dt), meta)
 
