@@ -17,6 +17,14 @@ from ._checks import as_index_array
 __all__ = ["Graph", "chain"]
 
 
+def _indices(value, name: str) -> np.ndarray:
+    """``as_index_array`` that also refuses NaN/inf (which would otherwise cast to -9223372036854775808)."""
+    arr = np.asarray(value)
+    if arr.dtype.kind in "fc" and not np.all(np.isfinite(arr)):
+        raise ValueError(f"`{name}` must hold finite integers, got {arr[~np.isfinite(arr)][0]}")
+    return as_index_array(arr, name)
+
+
 @dataclass(frozen=True, eq=False)
 class Graph:
     """A directed graph without self-loops or duplicate edges.
@@ -43,8 +51,8 @@ class Graph:
     _cache: dict = field(default_factory=dict, init=False, repr=False, compare=False)
 
     def __post_init__(self):
-        s = as_index_array(self.senders, "senders")
-        r = as_index_array(self.receivers, "receivers")
+        s = _indices(self.senders, "senders")
+        r = _indices(self.receivers, "receivers")
         if isinstance(self.n_node, bool) or not isinstance(self.n_node, (int, np.integer)):
             raise TypeError(f"`n_node` must be an int, got {type(self.n_node).__name__}")
         m = int(self.n_node)
@@ -115,7 +123,7 @@ class Graph:
 
     def permuted(self, perm) -> "Graph":
         """The same graph with node ``i`` renamed ``perm[i]``."""
-        perm = as_index_array(perm, "perm")
+        perm = _indices(perm, "perm")
         if perm.shape != (self.n_node,) or not np.array_equal(np.sort(perm), np.arange(self.n_node)):
             raise ValueError(f"`perm` must be a permutation of range({self.n_node}), got {perm.tolist()}")
         return Graph(perm[self.senders], perm[self.receivers], self.n_node)

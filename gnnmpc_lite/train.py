@@ -233,6 +233,8 @@ def fit(model: GNNDynamics, x, u, x_next, *, config: TrainConfig | None = None, 
         inc = (x_next - x).reshape(-1, NX)
         weight = 1.0 / np.maximum(inc.var(axis=0), 1e-12)
     weight = as_float_array(weight, "weight", (NX,))
+    if np.any(weight < 0) or not np.any(weight > 0):  # a negative weight makes the loss unbounded below
+        raise ValueError(f"`weight` must be >= 0 with at least one entry > 0, got {weight}")
     if normalize:
         model.norm = fit_normalization(model, x, u, x_next)
     params = model.psi.params + model.phi.params

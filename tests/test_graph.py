@@ -65,3 +65,12 @@ def test_permuted_graph_relabels_edges():
     assert set(zip(p.senders.tolist(), p.receivers.tolist())) == {(2, 0), (0, 2), (0, 1), (1, 0)}
     with pytest.raises(ValueError, match="permutation"):
         g.permuted([0, 0, 1])
+
+
+@pytest.mark.parametrize("bad", [np.inf, -np.inf, np.nan])
+def test_non_finite_indices_are_refused_by_value(bad):
+    """An inf index used to be reported as -9223372036854775808 (its int64 cast)."""
+    with pytest.raises(ValueError, match=f"`receivers` must hold finite integers, got {bad}"):
+        Graph([0.0, 1.0], [1.0, bad], 3)
+    with pytest.raises(ValueError, match="`perm` must hold finite integers"):
+        chain(2).permuted([0.0, bad])

@@ -111,3 +111,14 @@ def test_empty_validation_split_refused():
     g, x, u, y = _spring_chain_data(n_traj=1, steps=5)
     with pytest.raises(ValueError, match="validation samples"):
         fit(GNNDynamics.init(g, 2, DT), x, u, y, val=(x[:0], u[:0], y[:0]), log=None)
+
+
+@pytest.mark.parametrize("weight", [np.array([1, 1, 1, 1, 1, -1.0]), np.full(6, -1.0), np.zeros(6)])
+def test_negative_or_all_zero_loss_weights_are_refused_before_training(weight):
+    """A negative weight makes the loss unbounded below: training would 'improve' by growing that error."""
+    g, x, u, y = _spring_chain_data(n_traj=2, steps=10)
+    model = GNNDynamics.init(g, 2, DT)
+    before = [p.copy() for p in model.psi.params + model.phi.params]
+    with pytest.raises(ValueError, match="`weight` must be >= 0 with at least one entry > 0"):
+        fit(model, x, u, y, weight=weight, log=None)
+    assert all(np.array_equal(p, q) for p, q in zip(model.psi.params + model.phi.params, before))
