@@ -101,15 +101,55 @@ def test_hil_run_wrote_only_finite_bounded_goals_and_left_torque_off(runs):
         assert robot.bus.port.servos[i].peek("torque_enable") == 0
 
 
-def test_sim_input_plant_scores_the_true_state_not_the_noisy_mocap():
+class OpenLoop:
+    """The controller face ``run_tracking`` uses, replaying a fixed input sequence (no model, no QP)."""
+
+    def __init__(self, us):
+        self.us, self.k = np.asarray(us, dtype=float), 0
+        self.ocp = type("OCPFace", (), {"nu": self.us.shape[1]})()
+        self.timings, self.statuses, self.failures = [], [], 0
+
+    def reset(self):
+        self.k = 0
+
+    def set_reference(self, ref):
+        pass
+
+    def step(self, x):
+        self.k += 1
+        return self.us[(self.k - 1) % len(self.us)]
+
+    def plan_states(self):
+        return None
+
+
+def test_run_tracking_scores_the_true_state_not_the_noisy_mocap():
+    """Through ``run_tracking`` on the HIL plant with 1 mm mocap noise: every recorded state must be the
+    simulator's noise-free state at that measurement (recorded here, at the mocap read), never the measurement."""
+    from gnnmpc_lite.references import rest
     from gnnmpc_lite.sim.trunk import TrunkSim
 
     robot, bridge = hil_trunk(TrunkSim(), mocap_noise=1e-3, settle_time=0.0, seed=2)
+    truth, measured = [], []
+    read = robot.mocap.read
+
+    def spy_read():  # the oracle: what the simulator holds at the instant of each measurement
+        truth.append(np.array(bridge.sim.true_state()))
+        p, t = read()
+        measured.append(np.array(p))
+        return p, t
+
+    robot.mocap.read = spy_read
     plant = SimInputPlant(robot, bridge)
+    S, T = 3, 12
+    ref = rest(bridge.sim.rest_state(), seconds=(T + 1) * plant.dt, dt=plant.dt)
+    us = np.zeros((5, 6))
+    us[:, 4] = np.linspace(1.0, 5.0, 5)  # the trunk moves, so stale or shifted states would differ too
     with plant:
-        plant.reset(seed=0)
-        x = plant.step(np.array([0.0, 0.0, 0.0, 0.0, 5.0, 0.0]))
-        truth = plant.true_state()
-    np.testing.assert_allclose(truth, bridge.sim.true_state(), atol=0)
-    jitter = np.abs(x[:, :3] - truth[:, :3])
-    assert 1e-5 < jitter.max() < 6e-3  # 1 mm mocap noise: present in the measurement, absent from true_state
+        result = run_tracking(plant, OpenLoop(us), ref, T * plant.dt, settle_seconds=S * plant.dt, plan_every=0)
+    assert len(truth) == 1 + S + T  # reset + one read per step
+    truth, measured = np.array(truth[S:]), np.array(measured[S:])  # result.x[j] is taken after S + j reads
+    np.testing.assert_array_equal(result.x, truth)
+    jitter = np.abs(result.x[:, :, :3] - measured)
+    assert 1e-5 < jitter.max() < 6e-3  # 1 mm mocap noise: present in the measurement, absent from the score
+    assert np.abs(np.diff(truth[:, -1, :3], axis=0)).max() > 1e-5  # and the state did change over the run

@@ -88,7 +88,8 @@ def test_default_plant_face_and_nodes():
     np.testing.assert_array_equal(sim.node_discs, [7, 14, 22, 29])
     assert sim.node_names[-1] == "disc_29"
     assert sim.graph.n_edge == chain(4).n_edge and np.array_equal(sim.graph.senders, chain(4).senders)
-    np.testing.assert_array_equal(sim.u_max, 8.0) and np.testing.assert_array_equal(sim.u_min, -8.0)
+    np.testing.assert_array_equal(sim.u_max, 8.0)
+    np.testing.assert_array_equal(sim.u_min, -8.0)
     x = sim.reset()
     assert x.shape == (4, 6)
     assert np.all(np.diff(x[:, 2]) < 0)  # base -> tip goes down
@@ -242,7 +243,8 @@ def test_obstacles_are_placed_kept_over_reset_and_block_only_when_asked():
         sim = TrunkSim(obstacles=[where], obstacle_contact=contact)
         sim.reset()
         pos, rad = sim.obstacles()
-        np.testing.assert_allclose(pos, [where[0]]) and np.testing.assert_allclose(rad, [0.02])
+        np.testing.assert_allclose(pos, [where[0]])
+        np.testing.assert_allclose(rad, [0.02])
         tips.append(sim.settle(u, max_time=5.0)[-1, :3])
     assert tips[0][0] > 0.06 and tips[1][0] < 0.04  # the free trunk passes, the colliding one is stopped
     sim = TrunkSim(obstacles=2)
