@@ -93,15 +93,70 @@ def test_no_edges_means_independent_nodes():
     np.testing.assert_array_equal(model.step(x, u)[[0, 2]], model.step(x2, u)[[0, 2]])
 
 
+def reference_step(model, x, u):
+    """Oracle: the module docstring's equations, one edge and one node at a time (only psi and phi are shared)."""
+    nm, g = model.norm, model.graph
+    m = x.shape[0]
+    msg = np.zeros((m, model.psi.n_out))
+    for j, i in zip(g.senders.tolist(), g.receivers.tolist()):  # edge j -> i: m^i += psi(e^ij)
+        msg[i] += model.psi(((x[i] - x[j] - nm.e_mean) / nm.e_std)[None])[0]
+    out = np.empty_like(x)
+    for i in range(m):
+        z = np.concatenate([(x[i] - nm.x_mean) / nm.x_std, msg[i], (u - nm.u_mean) / nm.u_std])
+        dv = model.phi(z[None])[0] * nm.dv_std + nm.dv_mean
+        out[i, 3:] = x[i, 3:] + dv
+        out[i, :3] = x[i, :3] + model.dt * out[i, 3:]
+    return out
+
+
+@pytest.mark.parametrize("name", GRAPHS)
+def test_step_equals_the_edge_by_edge_reference(name):
+    graph = GRAPHS[name]
+    model = _model(graph)
+    rng = np.random.default_rng(8)
+    x, u = rng.normal(size=(graph.n_node, 6)), rng.normal(size=2)
+    np.testing.assert_allclose(model.step(x, u), reference_step(model, x, u), rtol=1e-12, atol=1e-13)
+
+
 def test_messages_are_summed_over_incoming_edges():
-    """Node 1 of the star receives from 0, 2, 3: duplicating a sender's state doubles its message."""
+    """Node 1 of the star receives from 0, 2, 3; with senders 2 and 3 in the same state, node 1's message is
+    psi(e^10) + 2 psi(e^12) (summed, not averaged or deduplicated), computed here from psi and phi by hand."""
     star = Graph([0, 2, 3], [1, 1, 1], 4)
     model = _model(star)
-    x = np.random.default_rng(5).normal(size=(4, 6))
-    en, xn, un = model._features(x[None], np.zeros((1, 2)))
-    agg = model._aggregate(model.psi(en))[0]
-    np.testing.assert_allclose(agg[1], model.psi(en[0]).sum(axis=0), rtol=1e-13)
-    np.testing.assert_array_equal(agg[[0, 2, 3]], 0.0)
+    nm = model.norm
+    rng = np.random.default_rng(5)
+    x, u = rng.normal(size=(4, 6)), rng.normal(size=2)
+    x[3] = x[2]  # the duplicated sender
+    psi = lambda e: model.psi(((e - nm.e_mean) / nm.e_std)[None])[0]  # noqa: E731
+    msg = psi(x[1] - x[0]) + 2 * psi(x[1] - x[2])
+    z = np.concatenate([(x[1] - nm.x_mean) / nm.x_std, msg, (u - nm.u_mean) / nm.u_std])
+    v_next = x[1, 3:] + model.phi(z[None])[0] * nm.dv_std + nm.dv_mean
+    got = model.step(x, u)
+    np.testing.assert_allclose(got[1, 3:], v_next, rtol=1e-12, atol=1e-13)
+    np.testing.assert_allclose(got[1, :3], x[1, :3] + model.dt * v_next, rtol=1e-12, atol=1e-13)
+    for i in (0, 2, 3):  # senders receive nothing: their message is zero
+        z = np.concatenate([(x[i] - nm.x_mean) / nm.x_std, np.zeros(model.psi.n_out), (u - nm.u_mean) / nm.u_std])
+        np.testing.assert_allclose(got[i, 3:], x[i, 3:] + model.phi(z[None])[0] * nm.dv_std + nm.dv_mean,
+                                   rtol=1e-12, atol=1e-13)
+
+
+def test_linearize_over_several_stage_blocks_matches_finite_differences():
+    """M = 52 at N = 20 splits the stages into two blocks (1024 // 52 = 19 stages, then 1): every stage, in
+    particular the last one in the second block, must be exact at its point and match central differences."""
+    from gnnmpc_lite import gnn
+
+    graph, n = chain(52), 20
+    assert gnn._BLOCK_NODES // graph.n_node < n  # the case under test really has more than one block
+    model = _model(graph)
+    rng = np.random.default_rng(9)
+    xs, us = 0.5 * rng.normal(size=(n, 52, 6)), rng.normal(size=(n, 2))
+    lin = model.linearize(xs, us)
+    for k in range(n):
+        np.testing.assert_allclose(lin.step(k, xs[k], us[k]), model.step(xs[k], us[k]), rtol=0, atol=1e-11)
+    for k in (0, n - 2, n - 1):  # first block, last stage of the first block, the second block
+        ja, jb = _fd_blocks(model, xs[k], us[k])
+        assert np.abs(lin.sparse_A(k).toarray() - ja).max() < 1e-6 * max(1.0, np.abs(ja).max()), k
+        assert np.abs(lin.B[k].reshape(-1, 2) - jb).max() < 1e-6 * max(1.0, np.abs(jb).max()), k
 
 
 def test_batched_call_equals_calls_one_by_one():
