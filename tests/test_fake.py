@@ -1,4 +1,8 @@
-"""Simulated XM540 servos, the fake port's timing, and the hardware-in-the-loop bridge to TrunkSim."""
+"""Simulated XM540 servos, the fake port's timing, and the hardware-in-the-loop bridge to TrunkSim.
+
+Oracles: RK4 integration of the servo ODE. The fake port checks and frames packets with its own CRC
+(``fake.servo_crc16``); its agreement with ``protocol.crc16`` is held in ``test_bus.py``.
+"""
 
 import math
 
@@ -182,3 +186,13 @@ def test_servo_lag_and_rate_limit_slow_the_hil_run_down():
     rest = TrunkSim().reset(seed=0)[-1, :3]
     moved = [np.linalg.norm(t - rest, axis=1) for t in tips]
     assert np.all(moved[1][:10] < moved[0][:10])
+
+
+def test_the_servo_side_crc_reproduces_the_e_manuals_packets():
+    """The fake port's own CRC-16 (the bus tests' oracle) against published packets, not against protocol.crc16."""
+    from gnnmpc_lite.hardware.fake import servo_crc16
+
+    for published in ("FF FF FD 00 01 03 00 01 19 4E", "FF FF FD 00 01 07 00 02 84 00 04 00 1D 15",
+                      "FF FF FD 00 01 08 00 55 00 A6 00 00 00 8C C0", "FF FF FD 00 02 05 00 55 00 24 8B A9"):
+        pkt = bytes.fromhex(published)
+        assert servo_crc16(pkt[:-2]) == pkt[-2] | (pkt[-1] << 8), published

@@ -1,4 +1,9 @@
-"""TrunkRobot safety and plant behaviour on simulated servos: limits, rate limit, torque, mocap, timing."""
+"""TrunkRobot safety and plant behaviour on simulated servos: limits, rate limit, torque, mocap, timing.
+
+Oracles: the servos' memory and shaft positions after virtual time has passed, and a hand-written limit and rate
+recursion. The fake servos check and frame packets with their own CRC (``fake.servo_crc16``), so these tests do not
+share a CRC bug with ``protocol.crc16``.
+"""
 
 import numpy as np
 import pytest
