@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ._checks import NonFiniteError
 from .gnn import GNNConfig, GNNDynamics, Normalization
 from .graph import Graph
 from .mlp import MLP
@@ -163,7 +164,7 @@ def save_model(path, model: GNNDynamics) -> Path:
             arrays[f"{net_name}_b{layer}"] = b
     bad = [k for k, v in arrays.items() if np.asarray(v).dtype.kind == "f" and not np.all(np.isfinite(v))]
     if bad:  # load_model would refuse the file: do not overwrite a good one with it
-        raise ValueError(f"refusing to save a model with non-finite entries in {', '.join(bad)} (diverged training?)")
+        raise NonFiniteError(f"refusing to save a model with non-finite entries in {', '.join(bad)} (diverged training?)")
     return save_arrays(path, arrays, fmt=MODEL_FORMAT, version=MODEL_VERSION)
 
 

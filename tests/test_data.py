@@ -7,6 +7,7 @@ reference collection made in one go (resume must equal it bit for bit), and hand
 import numpy as np
 import pytest
 
+from gnnmpc_lite._checks import NonFiniteError
 from gnnmpc_lite.data import collect, load_dataset, one_step_samples, open_loop_rmse, windows
 
 
@@ -107,7 +108,7 @@ def test_corrupt_or_foreign_dataset_refused(tmp_path):
 def test_a_non_finite_trajectory_is_refused_before_it_is_written_and_the_good_ones_resume(tmp_path):
     path = tmp_path / "d.npz"
     full = collect(ToyPlant(), _signal, tmp_path / "ref.npz", n_traj=4, steps=10, seed=0)
-    with pytest.raises(ValueError, match=r"trajectory 2 \(seed 2\) has non-finite plant states from step 7 on"):
+    with pytest.raises(NonFiniteError, match=r"trajectory 2 \(seed 2\) has non-finite plant states from step 7 on"):
         collect(ToyPlant(nan_seeds={2}), _signal, path, n_traj=4, steps=10, seed=0)
     kept = load_dataset(path)  # the file is still readable and holds the two good trajectories
     assert kept.n_traj == 2

@@ -119,44 +119,47 @@ def test_step_equals_the_edge_by_edge_reference(name):
 
 
 def test_messages_are_summed_over_incoming_edges():
-    """Node 1 of the star receives from 0, 2, 3; with senders 2 and 3 in the same state, node 1's message is
-    psi(e^10) + 2 psi(e^12) (summed, not averaged or deduplicated), computed here from psi and phi by hand."""
+    """Node 1 of the star receives from 0, 2, 3: duplicating a sender's state doubles its message."""
     star = Graph([0, 2, 3], [1, 1, 1], 4)
     model = _model(star)
+    x = np.random.default_rng(5).normal(size=(4, 6))
+    u = np.zeros(2)
+    # oracle written out: phi(x_1, psi(x_1 - x_0) + psi(x_1 - x_2) + psi(x_1 - x_3), u) on normalised features
     nm = model.norm
-    rng = np.random.default_rng(5)
-    x, u = rng.normal(size=(4, 6)), rng.normal(size=2)
-    x[3] = x[2]  # the duplicated sender
-    psi = lambda e: model.psi(((e - nm.e_mean) / nm.e_std)[None])[0]  # noqa: E731
-    msg = psi(x[1] - x[0]) + 2 * psi(x[1] - x[2])
+    msg = sum(model.psi((x[1] - x[j] - nm.e_mean) / nm.e_std) for j in (0, 2, 3))
     z = np.concatenate([(x[1] - nm.x_mean) / nm.x_std, msg, (u - nm.u_mean) / nm.u_std])
-    v_next = x[1, 3:] + model.phi(z[None])[0] * nm.dv_std + nm.dv_mean
-    got = model.step(x, u)
-    np.testing.assert_allclose(got[1, 3:], v_next, rtol=1e-12, atol=1e-13)
-    np.testing.assert_allclose(got[1, :3], x[1, :3] + model.dt * v_next, rtol=1e-12, atol=1e-13)
-    for i in (0, 2, 3):  # senders receive nothing: their message is zero
-        z = np.concatenate([(x[i] - nm.x_mean) / nm.x_std, np.zeros(model.psi.n_out), (u - nm.u_mean) / nm.u_std])
-        np.testing.assert_allclose(got[i, 3:], x[i, 3:] + model.phi(z[None])[0] * nm.dv_std + nm.dv_mean,
-                                   rtol=1e-12, atol=1e-13)
+    dv1 = model.phi(z) * nm.dv_std + nm.dv_mean
+    np.testing.assert_allclose(model.forward(x, u)[1], dv1, rtol=1e-12, atol=1e-14)
+    # duplicating sender 2's state onto sender 3 doubles its message in node 1's sum
+    x_dup = x.copy()
+    x_dup[3] = x[2]
+    msg_dup = model.psi((x[1] - x[0] - nm.e_mean) / nm.e_std) + 2 * model.psi((x[1] - x[2] - nm.e_mean) / nm.e_std)
+    z_dup = np.concatenate([(x[1] - nm.x_mean) / nm.x_std, msg_dup, (u - nm.u_mean) / nm.u_std])
+    np.testing.assert_allclose(model.forward(x_dup, u)[1], model.phi(z_dup) * nm.dv_std + nm.dv_mean, rtol=1e-12)
 
 
 def test_linearize_over_several_stage_blocks_matches_finite_differences():
     """M = 52 at N = 20 splits the stages into two blocks (1024 // 52 = 19 stages, then 1): every stage, in
-    particular the last one in the second block, must be exact at its point and match central differences."""
-    from gnnmpc_lite import gnn
+    particular the one in the second block, must be exact at its point and match central differences, both from
+    ``linearize`` and from ``linearize_rollout`` (which slices the kept activations per block)."""
+    from gnnmpc_lite import gnn_jacobian
 
     graph, n = chain(52), 20
-    assert gnn._BLOCK_NODES // graph.n_node < n  # the case under test really has more than one block
+    assert gnn_jacobian.BLOCK_NODES // graph.n_node < n  # the case under test really has more than one block
     model = _model(graph)
     rng = np.random.default_rng(9)
-    xs, us = 0.5 * rng.normal(size=(n, 52, 6)), rng.normal(size=(n, 2))
+    x0, us = 0.5 * rng.normal(size=(52, 6)), 0.3 * rng.normal(size=(n, 2))
+    xs, lin_r = model.linearize_rollout(x0, us)
+    xs = xs[:-1]
     lin = model.linearize(xs, us)
     for k in range(n):
-        np.testing.assert_allclose(lin.step(k, xs[k], us[k]), model.step(xs[k], us[k]), rtol=0, atol=1e-11)
+        for one in (lin, lin_r):
+            np.testing.assert_allclose(one.step(k, xs[k], us[k]), model.step(xs[k], us[k]), rtol=0, atol=1e-11)
     for k in (0, n - 2, n - 1):  # first block, last stage of the first block, the second block
         ja, jb = _fd_blocks(model, xs[k], us[k])
-        assert np.abs(lin.sparse_A(k).toarray() - ja).max() < 1e-6 * max(1.0, np.abs(ja).max()), k
-        assert np.abs(lin.B[k].reshape(-1, 2) - jb).max() < 1e-6 * max(1.0, np.abs(jb).max()), k
+        for one in (lin, lin_r):
+            assert np.abs(one.sparse_A(k).toarray() - ja).max() < 1e-6 * max(1.0, np.abs(ja).max()), k
+            assert np.abs(one.B[k].reshape(-1, 2) - jb).max() < 1e-6 * max(1.0, np.abs(jb).max()), k
 
 
 def test_batched_call_equals_calls_one_by_one():

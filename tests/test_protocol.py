@@ -176,9 +176,9 @@ def test_bad_arguments_are_refused_by_name():
 
 
 @pytest.mark.parametrize("build, exc, match", [
-    (lambda: P.read_packet(1, -1, 4), ValueError, r"`address` must be in 0..65535.*got -1"),
-    (lambda: P.read_packet(1, 70000, 4), ValueError, r"`address` must be in 0..65535.*got 70000"),
-    (lambda: P.read_packet(1, 132, 0), ValueError, r"`length` must be in 1..65535.*got 0"),
+    (lambda: P.read_packet(1, -1, 4), ValueError, r"`address` must lie in \[0, 65535\], got -1"),
+    (lambda: P.read_packet(1, 70000, 4), ValueError, r"`address` must lie in \[0, 65535\], got 70000"),
+    (lambda: P.read_packet(1, 132, 0), ValueError, r"`length` must lie in \[1, 65535\], got 0"),
     (lambda: P.read_packet(1, 132, 1.5), TypeError, r"`length` must be an int, got float 1.5"),
     (lambda: P.read_packet(1, 132.0, 4), TypeError, r"`address` must be an int"),
     (lambda: P.write_packet(1, 2**16, b"\x00"), ValueError, r"`address`"),

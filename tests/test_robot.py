@@ -345,8 +345,11 @@ def test_rest_angles_within_the_limits_plus_margin_are_accepted_and_ramped():
         make_robot(ramp_margin=-1.0)
 
 
-@pytest.mark.parametrize("name, value", [("verify_retries", -1), ("max_stale", -1), ("verify_retries", 1.5),
-                                         ("max_stale", True)])
-def test_retry_and_stale_counts_must_be_non_negative_ints(name, value):
-    with pytest.raises(ValueError, match=f"`{name}` must be an int >= 0"):
+@pytest.mark.parametrize("name, value, exc, match", [
+    ("verify_retries", -1, ValueError, "must be >= 0, got -1"), ("max_stale", -1, ValueError, "must be >= 0, got -1"),
+    ("verify_retries", 1.5, TypeError, "must be an int, got float"), ("max_stale", True, TypeError, "must be an int"),
+])
+def test_retry_and_stale_counts_must_be_non_negative_ints(name, value, exc, match):
+    """verify_retries=-1 used to fail later with UnboundLocalError; max_stale=-1 was accepted."""
+    with pytest.raises(exc, match=f"`{name}` {match}"):
         make_robot(**{name: value})

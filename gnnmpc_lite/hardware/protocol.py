@@ -22,7 +22,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from enum import IntEnum
 
-import numpy as np
+from .._checks import as_int
 
 __all__ = [
     "BROADCAST_ID", "HEADER", "Instruction", "StatusPacket", "crc16", "stuff", "unstuff",
@@ -280,11 +280,7 @@ def parse_status(packet: bytes, *, raise_on_error: bool = True) -> StatusPacket:
 # --------------------------------------------------------------------------------------------------- builders
 def _u16(v, name: str = "address", minimum: int = 0) -> bytes:
     """``v`` as two little-endian bytes, refusing non-integers and values outside ``minimum .. 0xFFFF`` by name."""
-    if isinstance(v, bool) or not isinstance(v, (int, np.integer)):
-        raise TypeError(f"`{name}` must be an int, got {type(v).__name__} {v!r}")
-    if not minimum <= v <= 0xFFFF:
-        raise ValueError(f"`{name}` must be in {minimum}..65535 (two bytes), got {v}")
-    return int(v).to_bytes(2, "little")
+    return as_int(v, name, low=minimum, high=0xFFFF).to_bytes(2, "little")
 
 
 def ping_packet(dxl_id: int) -> bytes:

@@ -42,7 +42,7 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-from .._checks import as_float_array, reject_unknown
+from .._checks import as_float_array, as_int, reject_unknown
 from .control_table import DEG_PER_TICK, XM540_W270_MODEL_NUMBER, OperatingMode, rpm_to_velocity
 from .protocol import CommunicationError, DynamixelError, HardwareAlertError
 
@@ -137,9 +137,8 @@ class TrunkRobot:
         self.ramp_margin = float(ramp_margin)
         if not self.ramp_margin >= 0:  # also refuses NaN
             raise ValueError(f"`ramp_margin` must be >= 0 degrees, got {ramp_margin}")
-        for name, v in (("max_stale", max_stale), ("verify_retries", verify_retries)):
-            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 0:
-                raise ValueError(f"`{name}` must be an int >= 0, got {v!r}")
+        max_stale = as_int(max_stale, "max_stale", low=0)
+        verify_retries = as_int(verify_retries, "verify_retries", low=0)
         self.rest_angles = None if rest_angles is None else as_float_array(rest_angles, "rest_angles", (self.nu,))
         self.velocity_tau, self.settle_time = float(velocity_tau), float(settle_time)
         self.operating_mode, self.model_number = int(operating_mode), model_number
