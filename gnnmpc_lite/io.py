@@ -38,11 +38,14 @@ def atomic_open(path, mode: str = "wb", **kwargs):
     """Open a temporary file next to ``path`` for writing; on success it is fsynced and moved onto ``path``.
 
     ``mode`` is ``"wb"`` or ``"w"`` (``kwargs`` such as ``newline`` go to :func:`open`). Parent directories are
-    created. If the body raises, the temporary file is removed and ``path`` is untouched.
+    created; an existing directory at ``path`` is refused (``ValueError``) before the body runs. If the body
+    raises, the temporary file is removed and ``path`` is untouched.
     """
     if mode not in ("wb", "w"):
         raise ValueError(f"`mode` must be 'wb' or 'w', got {mode!r}")
     path = Path(path)
+    if path.is_dir():  # os.replace would fail only after the whole body ran
+        raise ValueError(f"{path} is a directory; expected a file path to write")
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:

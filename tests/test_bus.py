@@ -203,12 +203,17 @@ def test_constructor_refuses_bad_arguments():
     port = FakeSerialPort(ids=(1,))
     with pytest.raises(ValueError, match="timeout"):
         DynamixelBus(port, timeout=0)
-    with pytest.raises(TypeError, match="`timeout` must be a number of seconds, got str 'a'"):
-        DynamixelBus(port, timeout="a")
     with pytest.raises(ValueError, match="retries"):
         DynamixelBus(port, retries=-1)
     with pytest.raises(TypeError, match="unexpected keyword"):
         DynamixelBus(port, retry=2)
+
+
+@pytest.mark.parametrize("timeout", ["a", None, [0.02], True])
+def test_a_non_numeric_timeout_is_refused_by_type(timeout):
+    """``timeout='a'`` used to escape as a raw NumPy TypeError from np.isfinite."""
+    with pytest.raises(TypeError, match="`timeout` must be a number of seconds, got"):
+        DynamixelBus(FakeSerialPort(ids=(1,)), timeout=timeout)
 
 
 def test_unit_conversions():

@@ -73,9 +73,8 @@ def test_foreign_npz_and_non_npz_refused(tmp_path):
     with pytest.raises(ValueError, match="format tag is '<none>'"):
         load_model(tmp_path / "other.npz")
     (tmp_path / "text.npz").write_text("hello")
-    with pytest.raises(ValueError, match="not an .npz file") as info:
+    with pytest.raises(ValueError, match="not an .npz file"):
         load_model(tmp_path / "text.npz")
-    assert "allow_pickle" not in str(info.value)  # advice about pickles is wrong for a text file
     with pytest.raises(FileNotFoundError):
         load_model(tmp_path / "missing.npz")
 
@@ -201,3 +200,28 @@ def test_load_model_refuses_weights_wider_than_the_stored_architecture(tmp_path,
     _rewrite(path, config=np.array('{"psi_hidden": [9], "msg_dim": 4, "phi_hidden": [16, 16]}'))
     with pytest.raises(ValueError, match="do not match the stored architecture"):
         load_model(path)
+
+
+def test_a_text_file_is_refused_without_advice_about_pickles(tmp_path):
+    """numpy's own message for a text file suggests allow_pickle=True, which is wrong advice (and unsafe)."""
+    path = tmp_path / "notes.npz"
+    path.write_text("x,y\n1,2\n")
+    with pytest.raises(ValueError, match=r"notes.npz is not an .npz file \(it does not start with the zip") as info:
+        load_model(path)
+    assert "pickle" not in str(info.value)
+
+
+def test_a_directory_is_named_as_a_directory_when_loading_and_saving(tmp_path, model):
+    """Loading used to say 'no such file'; saving failed only after the work, in os.replace."""
+    (tmp_path / "d").mkdir()
+    with pytest.raises(ValueError, match="d is a directory"):
+        load_model(tmp_path / "d")
+    ran = []
+    from gnnmpc_lite.io import atomic_open
+
+    with pytest.raises(ValueError, match="d is a directory; expected a file path"):
+        with atomic_open(tmp_path / "d") as fh:
+            ran.append(fh)
+    assert not ran and sorted(p.name for p in tmp_path.iterdir()) == ["d"]
+    with pytest.raises(ValueError, match="is a directory"):
+        save_model(tmp_path / "d", model)
