@@ -11,6 +11,7 @@ import contextlib
 import json
 import os
 import tempfile
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -105,6 +106,12 @@ def load_arrays(path, *, fmt: str, versions: tuple[int, ...]) -> dict:
         raise ValueError(f"{path} is not an .npz file (it does not start with the zip signature 'PK'; "
                          f"first bytes {magic!r}): expected a {fmt} file written by gnnmpc-lite")
     try:
+        # Check every member's CRC-32 first: numpy stops reading at the size its own header states, so a damaged
+        # .npy header (a shape or header length one bit off) would otherwise load shifted or truncated data.
+        with zipfile.ZipFile(path) as zf:
+            bad = zf.testzip()
+        if bad is not None:
+            raise ValueError(f"member {bad!r} fails its CRC-32 check")
         with np.load(path, allow_pickle=False) as data:
             arrays = {key: data[key] for key in data.files}
     except Exception as exc:  # noqa: BLE001 -- any failure to parse the bytes is a bad file, whatever zip/numpy raise

@@ -192,3 +192,15 @@ def test_load_dataset_refuses_malformed_contents_by_file_name(tmp_path, case):
 def test_a_well_formed_hand_made_dataset_loads(tmp_path):
     ds = load_dataset(_write(tmp_path / "d.npz", x=np.ones((2, 4, 3, 6), np.int32)))  # integer states are real
     assert ds.x.dtype == np.float64 and ds.n_traj == 2 and ds.steps == 3 and ds.dt == 0.1
+
+
+def test_a_shape_digit_flipped_in_a_npy_header_is_refused_not_loaded_truncated(tmp_path):
+    """u of shape (2, 3, 3) whose header says (2, 3, 1) is still consistent with x: numpy stopped reading early,
+    before the zip's CRC-32, and the dataset loaded with a third of its inputs."""
+    path = _write(tmp_path / "d.npz", u=np.arange(18.0).reshape(2, 3, 3))
+    data = bytearray(path.read_bytes())
+    i = data.find(b"'shape': (2, 3, 3)", data.find(b"u.npy")) + len("'shape': (2, 3, ")
+    data[i] ^= 0x02  # '3' -> '1'
+    path.write_bytes(bytes(data))
+    with pytest.raises(ValueError, match="u.npy' fails its CRC-32 check"):
+        load_dataset(path)

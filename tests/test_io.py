@@ -225,3 +225,15 @@ def test_a_directory_is_named_as_a_directory_when_loading_and_saving(tmp_path, m
     assert not ran and sorted(p.name for p in tmp_path.iterdir()) == ["d"]
     with pytest.raises(ValueError, match="is a directory"):
         save_model(tmp_path / "d", model)
+
+
+def test_a_damaged_npy_header_inside_the_zip_is_refused_not_loaded_shifted(tmp_path, model):
+    """numpy reads only as many bytes as a member's .npy header says, so the zip CRC-32 was never reached: a header
+    length one bit short still parses (the dict ends before the padding) and loaded every weight shifted."""
+    path = save_model(tmp_path / "m.npz", model)
+    data = bytearray(path.read_bytes())
+    head = data.find(b"\x93NUMPY", data.find(b"psi_W1.npy"))  # the .npy header of one weight matrix
+    data[head + 8] ^= 0x10  # HEADER_LEN low byte: 16 bytes short
+    path.write_bytes(bytes(data))
+    with pytest.raises(ValueError, match="psi_W1.npy' fails its CRC-32 check"):
+        load_model(path)

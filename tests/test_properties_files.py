@@ -3,8 +3,9 @@
 * Every single-bit flip and every truncation of a shipped model or dataset file either loads to exactly the same
   contents or raises ``ValueError`` naming the file (never another exception, never different values).
   Oracle: the unmodified file, loaded once. Bit positions are drawn half uniformly over the file and half from
-  the zip structure (local headers, ``.npy`` headers, the central directory), where a flip is not simply caught
-  by the member's CRC-32.
+  the zip structure (local headers, ``.npy`` headers, the central directory). A flip in a ``.npy`` header's
+  length or shape used to load shifted or truncated arrays: numpy stops reading before the member's CRC-32 is
+  checked, so the loader now checks every CRC itself.
 * Random bytes offered as a status packet never yield a value from the bus, and a valid reply with one byte
   changed, dropped or inserted never yields a wrong one. Oracle: the servo memory the reply was built from.
 """
@@ -69,7 +70,7 @@ def originals():
     out = {}
     for kind, (path, load) in FILES.items():
         data = path.read_bytes()
-        structure = [m.start() for m in re.finditer(b"PK", data)]
+        structure = sorted(m.start() for m in re.finditer(b"PK|\x93NUMPY", data))  # zip and .npy headers
         out[kind] = (data, structure, CONTENTS[kind](load(path)))
     return out
 
@@ -87,7 +88,7 @@ def load_or_refuse(kind, path, original):
 
 @bounded(120)
 @given(kind=st.sampled_from(sorted(FILES)), where=st.floats(0, 1, exclude_max=True), bit=st.integers(0, 7),
-       structural=st.booleans(), near=st.integers(0, 120))
+       structural=st.booleans(), near=st.integers(0, 130))
 def test_a_single_bit_flip_loads_identically_or_is_refused_by_name(tmp_path, originals, kind, where, bit,
                                                                     structural, near):
     data, structure, original = originals[kind]
@@ -98,6 +99,24 @@ def test_a_single_bit_flip_loads_identically_or_is_refused_by_name(tmp_path, ori
     path = tmp_path / f"{kind}_flip.npz"
     path.write_bytes(bytes(flipped))
     load_or_refuse(kind, path, original)
+
+
+@pytest.mark.parametrize("kind", sorted(FILES))
+def test_every_flip_of_every_npy_header_length_loads_identically_or_is_refused(tmp_path, originals, kind):
+    """Exhaustive over the 16 bits of HEADER_LEN in every member: the flips the random sampling above rarely
+    reaches, and the ones that used to load shifted arrays (numpy parsed the shortened header and never reached
+    the member's CRC-32)."""
+    data, _, original = originals[kind]
+    path = tmp_path / f"{kind}_hlen.npz"
+    outcomes = set()
+    for head in [m.start() for m in re.finditer(b"\x93NUMPY", data)]:
+        for pos in (head + 8, head + 9):
+            for bit in range(8):
+                flipped = bytearray(data)
+                flipped[pos] ^= 1 << bit
+                path.write_bytes(bytes(flipped))
+                outcomes.add(load_or_refuse(kind, path, original))
+    assert outcomes == {"refused"}
 
 
 @bounded(60)
