@@ -155,15 +155,19 @@ def _matching(plant, n_node: int, nu: int, dt: float):
 
 
 def cmd_evaluate(args) -> int:
-    from .data import evaluate_rmse_mm
-    from .io import load_model
+    from .baselines.table import format_table, shipped_paths, table_one
+    from .io import load_any
 
-    if args.plant is not None:  # the model must be one of this plant's
-        model = load_model(args.model)
-        _matching(plant_from_args(args), model.graph.n_node, model.nu, model.dt)
-    rmse = evaluate_rmse_mm(args.model, args.data)
-    print(f"{'model':<28}{'windows':>8}{'EE RMSE over 1 s [mm]':>26}")
-    print(f"{Path(args.model).name:<28}{rmse.size:>8}{rmse.mean():>17.2f} +- {rmse.std():.2f}")
+    if args.model is None:  # Table I: every shipped model, with the paper's figures
+        paths = shipped_paths(DATA)
+        if not paths:
+            raise FileNotFoundError(f"no shipped model files in {DATA}")
+    else:
+        paths = [args.model]
+        if args.plant is not None:  # the model must be one of this plant's
+            model = load_any(args.model)
+            _matching(plant_from_args(args), model.n_node, model.nu, model.dt)
+    print(format_table(table_one(paths, args.data)))
     return 0
 
 
@@ -185,13 +189,15 @@ def cmd_track(args) -> int:
 
 
 def track_main(args) -> dict:
-    """``gnnmpc-lite track``: closed-loop GNN-MPC on the MuJoCo trunk (or ``--plant``); writes ``--plot/--csv/--json``.
+    """``gnnmpc-lite track``: closed-loop MPC with a model of any kind on the MuJoCo trunk (or ``--plant``); writes
+    ``--plot/--csv/--json``.
 
     ``args`` has ``shape, radius_mm, period, seconds, model`` and optional ``plant, plot, csv, json`` paths.
     Returns the :meth:`TrackingResult.summary` dict.
     """
-    from .io import load_model
-    from .tracking import make_reference, run_tracking, trunk_controller
+    from .baselines.adapter import controller_for
+    from .io import load_any
+    from .tracking import make_reference, run_tracking
 
     for name in ("json", "csv", "plot"):  # every output checked before the run, not after it
         if getattr(args, name, None) is not None:
@@ -202,13 +208,13 @@ def track_main(args) -> dict:
     model_path = Path(args.model)
     if not model_path.is_file():
         raise SystemExit(f"model file not found: {model_path} (train one with `gnnmpc-lite train`)")
-    model = load_model(model_path)
+    model = load_any(model_path)  # any kind: GNN, MLP, Koopman, SSM, each with its MPC (baselines.adapter)
     plant = plant_from_args(args)
     if abs(model.dt - plant.dt) > 1e-9 * plant.dt:
         raise ValueError(f"model {model_path} has dt={model.dt} s but the plant steps dt={plant.dt} s")
     ref = make_reference(args.shape, args.radius_mm, args.period, seconds, plant.rest_state(), plant.dt,
                          base=plant.base_position, orientation=plant.base_orientation)
-    ctrl = trunk_controller(model, plant, ref)
+    ctrl = controller_for(model, plant, ref)
     t0 = time.perf_counter()
 
     def progress(done, total):
@@ -228,12 +234,12 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="gnnmpc-lite", description="Graph Neural MPC with local condensing.")
     sub = parser.add_subparsers(dest="command", required=True)
 
-    p = sub.add_parser("track", help="closed-loop GNN-MPC tracking on the simulated trunk (the main job)")
+    p = sub.add_parser("track", help="closed-loop MPC tracking on the simulated trunk (the main job), any model kind")
     p.add_argument("--shape", choices=("circle", "figure8"), default="circle", help="reference path of the end effector")
     p.add_argument("--radius-mm", type=float, default=40.0, help="circle radius, or half-width of the eight")
     p.add_argument("--period", type=float, default=10.0, help="seconds per lap")
     p.add_argument("--seconds", type=float, default=20.0, help="closed-loop duration")
-    p.add_argument("--model", type=Path, default=DEFAULT_MODEL, help="trained model file (.npz)")
+    p.add_argument("--model", type=Path, default=DEFAULT_MODEL, help="model file (.npz) of any kind: GNN (default), MLP, Koopman or SSM")
     p.add_argument("--plot", type=Path, default=None, help="write the tracking plot here (.png, .pdf, .svg, ...)")
     p.add_argument("--csv", type=Path, default=None, help="write one row per sample here")
     p.add_argument("--json", type=Path, default=None, help="write the summary here")
@@ -243,7 +249,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("bench", help="run a benchmark script from benchmarks/")
     p.add_argument("which", nargs="?", default="scaling",
-                   choices=("scaling", "linearize", "tracking", "hil", "obstacles", "step", "family_cache"),
+                   choices=("scaling", "scalability", "linearize", "tracking", "hil", "obstacles", "step",
+                            "family_cache", "baselines"),
                    help="which benchmark (benchmarks/NAME.py)")
     p.add_argument("rest", nargs=argparse.REMAINDER, help="arguments passed to the script (e.g. --quick)")
     p.set_defaults(func=cmd_bench)
@@ -271,7 +278,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_train)
 
     p = sub.add_parser("evaluate", help="open-loop end-effector RMSE on the held-out windows (Table I)")
-    p.add_argument("--model", type=Path, default=DEFAULT_MODEL, help="model file to evaluate")
+    p.add_argument("--model", type=Path, default=None,
+                   help="one model file of any kind (default: every shipped model in data/, with the paper's figures)")
     p.add_argument("--data", type=Path, default=DEFAULT_EVAL, help="held-out dataset (windows of 1 s)")
     p.add_argument("--plant", type=Path, default=None,
                    help="plant description JSON (e.g. data/plants/asl_trunk.json); default the built-in trunk")

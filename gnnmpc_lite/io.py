@@ -22,10 +22,14 @@ from .graph import Graph
 from .mlp import MLP
 
 __all__ = ["save_model", "load_model", "save_arrays", "load_arrays", "read_scalar", "atomic_open", "write_atomic",
-           "MODEL_FORMAT", "MODEL_VERSION"]
+           "MODEL_FORMAT", "MODEL_VERSION", "BASELINE_FORMATS", "save_baseline", "load_baseline", "load_any",
+           "model_kind"]
 
 MODEL_FORMAT = "gnnmpc-lite/model"
 MODEL_VERSION = 1
+#: Format tags of the Table I baselines (:mod:`gnnmpc_lite.baselines`), one kind each; version ``MODEL_VERSION``.
+BASELINE_FORMATS = {"mlp": "gnnmpc-lite/mlp-model", "koopman": "gnnmpc-lite/koopman-model",
+                    "ssm": "gnnmpc-lite/ssm-model"}
 
 
 def _umask() -> int:
@@ -85,26 +89,18 @@ def save_arrays(path, arrays: dict, *, fmt: str, version: int) -> Path:
     return path
 
 
-def load_arrays(path, *, fmt: str, versions: tuple[int, ...]) -> dict:
-    """Read a file written by :func:`save_arrays`, checking its format tag and version.
-
-    Raises
-    ------
-    FileNotFoundError
-        If ``path`` does not exist.
-    ValueError
-        If the file is truncated, corrupted, not an ``.npz``, of another format, or of an unknown version.
-    """
-    path = Path(path)
+def _read_npz(path: Path, expected: str) -> dict:
+    """Every array of the ``.npz`` at ``path``, each member's CRC-32 checked; ``ValueError`` naming the file if it
+    is a directory, not a zip, or damaged in any way (``FileNotFoundError`` if it does not exist)."""
     if path.is_dir():
-        raise ValueError(f"{path} is a directory; expected a {fmt} .npz file")
+        raise ValueError(f"{path} is a directory; expected a {expected} .npz file")
     if not path.is_file():
         raise FileNotFoundError(f"no such file: {path}")
     with open(path, "rb") as fh:
         magic = fh.read(4)
     if magic not in (b"PK\x03\x04", b"PK\x05\x06"):
         raise ValueError(f"{path} is not an .npz file (it does not start with the zip signature 'PK'; "
-                         f"first bytes {magic!r}): expected a {fmt} file written by gnnmpc-lite")
+                         f"first bytes {magic!r}): expected a {expected} file written by gnnmpc-lite")
     try:
         # Check every member's CRC-32 first: numpy stops reading at the size its own header states, so a damaged
         # .npy header (a shape or header length one bit off) would otherwise load shifted or truncated data.
@@ -117,6 +113,21 @@ def load_arrays(path, *, fmt: str, versions: tuple[int, ...]) -> dict:
     except Exception as exc:  # noqa: BLE001 -- any failure to parse the bytes is a bad file, whatever zip/numpy raise
         raise ValueError(f"{path} is not a readable .npz file (truncated or corrupted?): "
                          f"{type(exc).__name__}: {exc}") from exc
+    return arrays
+
+
+def load_arrays(path, *, fmt: str, versions: tuple[int, ...]) -> dict:
+    """Read a file written by :func:`save_arrays`, checking its format tag and version.
+
+    Raises
+    ------
+    FileNotFoundError
+        If ``path`` does not exist.
+    ValueError
+        If the file is truncated, corrupted, not an ``.npz``, of another format, or of an unknown version.
+    """
+    path = Path(path)
+    arrays = _read_npz(path, fmt)
     tag = arrays.get("format")
     got = str(tag) if tag is not None and tag.shape == () and tag.dtype.kind == "U" else "<none>"
     if got != fmt:
@@ -214,3 +225,51 @@ def load_model(path) -> GNNDynamics:
     if not widths_ok:
         raise ValueError(f"{path}: stored weights do not match the stored architecture {config}")
     return model
+
+
+def _baseline_codec(kind: str):
+    from .baselines import koopman, mlp_model, ssm
+
+    return {"mlp": (mlp_model.mlp_arrays, mlp_model.mlp_from_arrays),
+            "koopman": (koopman.koopman_arrays, koopman.koopman_from_arrays),
+            "ssm": (ssm.ssm_arrays, ssm.ssm_from_arrays)}[kind]
+
+
+def save_baseline(path, model) -> Path:
+    """Save a baseline model (its ``kind`` attribute: ``mlp``, ``koopman`` or ``ssm``) under its own format tag."""
+    kind = getattr(model, "kind", None)
+    if kind not in BASELINE_FORMATS:
+        raise TypeError(f"`model` must be an MLPDynamics, KoopmanModel or SSMModel, got {type(model).__name__}")
+    to_arrays, _ = _baseline_codec(kind)
+    return save_arrays(path, to_arrays(model), fmt=BASELINE_FORMATS[kind], version=MODEL_VERSION)
+
+
+def load_baseline(path, kind: str):
+    """Load a baseline of ``kind``; a file of another kind (or a GNN) is refused by its format tag."""
+    if kind not in BASELINE_FORMATS:
+        raise ValueError(f"`kind` must be one of {sorted(BASELINE_FORMATS)}, got {kind!r}")
+    a = load_arrays(path, fmt=BASELINE_FORMATS[kind], versions=(MODEL_VERSION,))
+    _, from_arrays = _baseline_codec(kind)
+    try:
+        return from_arrays(a)
+    except (KeyError, TypeError, json.JSONDecodeError) as exc:
+        raise ValueError(f"{path} is a {BASELINE_FORMATS[kind]} file with missing or malformed entries: {exc!r}") from exc
+    except ValueError as exc:
+        raise ValueError(f"{path} holds an inconsistent {kind} model: {exc}") from exc
+
+
+def model_kind(path) -> str:
+    """``"gnn"``, ``"mlp"``, ``"koopman"`` or ``"ssm"`` from a model file's format tag (ValueError otherwise)."""
+    path = Path(path)
+    tag = _read_npz(path, "model").get("format")
+    tag = str(tag) if tag is not None and tag.shape == () and tag.dtype.kind == "U" else "<none>"
+    kinds = {MODEL_FORMAT: "gnn", **{v: k for k, v in BASELINE_FORMATS.items()}}
+    if tag not in kinds:
+        raise ValueError(f"{path} is not a model file: its format tag is {tag!r}, expected one of {sorted(kinds)}")
+    return kinds[tag]
+
+
+def load_any(path):
+    """Load a model of any kind (:func:`model_kind`): a ``GNNDynamics`` or a baseline."""
+    kind = model_kind(path)
+    return load_model(path) if kind == "gnn" else load_baseline(path, kind)

@@ -237,3 +237,26 @@ def test_a_damaged_npy_header_inside_the_zip_is_refused_not_loaded_shifted(tmp_p
     path.write_bytes(bytes(data))
     with pytest.raises(ValueError, match="psi_W1.npy' fails its CRC-32 check"):
         load_model(path)
+
+
+@pytest.mark.parametrize("case", ["text", "directory", "encrypted flag", "header length"])
+def test_model_kind_and_load_any_refuse_bad_files_like_load_model(tmp_path, model, case):
+    """``model_kind`` reads the format tag through the same checked reader as ``load_model``."""
+    from gnnmpc_lite.io import load_any, model_kind
+
+    path = save_model(tmp_path / "m.npz", model)
+    if case == "text":
+        path.write_text("x,y\n")
+    elif case == "directory":
+        path = tmp_path / "dir.npz"
+        path.mkdir()
+    elif case == "encrypted flag":
+        path.write_bytes(_central_directory_patch(path.read_bytes(), 8, 1))
+    else:
+        data = bytearray(path.read_bytes())
+        data[data.find(b"\x93NUMPY", data.find(b"psi_W1.npy")) + 8] ^= 0x10
+        path.write_bytes(bytes(data))
+    for fn in (model_kind, load_any):
+        with pytest.raises(ValueError, match=str(path)) as info:
+            fn(path)
+        assert "pickle" not in str(info.value)
