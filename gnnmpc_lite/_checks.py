@@ -58,6 +58,8 @@ def as_index_array(value, name: str) -> np.ndarray:
     if arr.size and not np.issubdtype(arr.dtype, np.integer):
         if not np.issubdtype(arr.dtype, np.floating) or not np.all(arr == np.round(arr)):
             raise TypeError(f"`{name}` must hold integers, got dtype {arr.dtype}")
+        if not np.all(np.isfinite(arr)):  # inf == round(inf): refused here, never cast to -2**63
+            raise ValueError(f"`{name}` must hold finite integers, got {arr[~np.isfinite(arr)][0]}")
     return arr.astype(np.int64)
 
 

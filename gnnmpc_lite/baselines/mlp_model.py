@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .._checks import as_float_array, reject_unknown
+from .._checks import as_float_array
 from ..graph import Graph
 from ..linear import LinearGraphDynamics
 from ..mlp import MLP
@@ -180,8 +180,7 @@ def _batched_loss(model, x, u, y, weight, batch=8192):
     return tot / x.shape[0]
 
 
-def fit_mlp(model: MLPDynamics, x, u, x_next, *, val, config: TrainConfig | None = None, log=print,
-            **kwargs) -> History:
+def fit_mlp(model: MLPDynamics, x, u, x_next, *, val, config: TrainConfig | None = None, log=print) -> History:
     r"""Train ``model`` in place with the GNN's recipe (:func:`gnnmpc_lite.train.fit`: Adam, minibatches, learning-rate
     patience, early stop restoring the best epoch, inverse-variance weights :math:`O`, normalisation fitted on the
     training split).
@@ -196,7 +195,6 @@ def fit_mlp(model: MLPDynamics, x, u, x_next, *, val, config: TrainConfig | None
     log : callable or None
         One line per epoch.
     """
-    reject_unknown(kwargs, "fit_mlp()")
     config = TrainConfig() if config is None else config
     m = model.n_node
     x = as_float_array(x, "x", (None, m, NX))

@@ -19,7 +19,6 @@ import time
 
 import numpy as np
 
-from .._checks import reject_unknown
 from . import protocol as P
 from .control_table import XM540_W270, Field, decode, encode
 
@@ -57,8 +56,7 @@ class DynamixelBus:
     """
 
     def __init__(self, port, *, timeout: float = 0.02, retries: int = 3, table: dict | None = None, clock=None,
-                 raise_on_alert: bool = True, **kwargs):
-        reject_unknown(kwargs, "DynamixelBus")
+                 raise_on_alert: bool = True):
         if not (callable(getattr(port, "read", None)) and callable(getattr(port, "write", None))):
             raise TypeError(f"`port` must have read(n) and write(b), got {type(port).__name__}")
         if isinstance(timeout, bool) or not isinstance(timeout, (int, float, np.integer, np.floating)):

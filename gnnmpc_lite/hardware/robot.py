@@ -42,7 +42,7 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-from .._checks import as_float_array, as_int, reject_unknown
+from .._checks import as_float_array, as_int
 from .control_table import DEG_PER_TICK, XM540_W270_MODEL_NUMBER, OperatingMode, rpm_to_velocity
 from .protocol import CommunicationError, DynamixelError, HardwareAlertError
 
@@ -115,8 +115,7 @@ class TrunkRobot:
                  rate_limit=5.0, ramp_margin=5.0, velocity_tau=0.01, settle_time=1.0,
                  operating_mode=OperatingMode.EXTENDED_POSITION,
                  on_reset=None, clock=None, sleep=None, n_node=None, max_stale=5, verify_retries=2,
-                 model_number=XM540_W270_MODEL_NUMBER, **kwargs):
-        reject_unknown(kwargs, "TrunkRobot")
+                 model_number=XM540_W270_MODEL_NUMBER):
         if not isinstance(mocap, MocapSource):
             raise TypeError(f"`mocap` must have read() -> (positions (M, 3), timestamp), got {type(mocap).__name__}")
         self.bus, self.mocap = bus, mocap

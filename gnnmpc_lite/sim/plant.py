@@ -34,7 +34,7 @@ if "MUJOCO_GL" not in os.environ and not os.environ.get("DISPLAY"):
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
-from .._checks import as_float_array, reject_unknown  # noqa: E402
+from .._checks import as_float_array  # noqa: E402
 from ..graph import Graph  # noqa: E402
 from .mjmodel import base_anchor, input_bounds, load_model, names, resolve_nodes, tree_graph  # noqa: E402
 from .render import render_png  # noqa: E402
@@ -104,8 +104,7 @@ class MujocoPlant:
 
     def __init__(self, model, nodes, input_map=None, u_min=None, u_max=None, dt=None, noise_std=0.0,
                  delay_steps: int = 0, seed=None, *, strict: bool = False, reset_perturbation: float = 0.0,
-                 base: str | None = None, graph: Graph | None = None, rest_time: float = 30.0, **kwargs):
-        reject_unknown(kwargs, type(self).__name__)
+                 base: str | None = None, graph: Graph | None = None, rest_time: float = 30.0):
         self._setup(load_model(model), nodes, input_map, u_min, u_max, dt, noise_std, delay_steps, seed,
                     strict, reset_perturbation, base, graph, rest_time)
         self.reset()

@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .._checks import as_float_array, reject_unknown
+from .._checks import as_float_array
 from .mjcf import TrunkParams, trunk_spec
 from .plant import MujocoPlant, PlantState, mujoco
 
@@ -92,9 +92,7 @@ class TrunkSim(MujocoPlant):
 
     def __init__(self, nodes=None, params: TrunkParams | None = None, noise_std=0.0, delay_steps: int = 0,
                  payload_scale: float = 1.0, obstacles=0, seed=None, *, strict: bool = False,
-                 obstacle_contact: bool = False, reset_perturbation: float = 0.0, cache: bool = False, rest_time: float = 30.0,
-                 **kwargs):
-        reject_unknown(kwargs, "TrunkSim")
+                 obstacle_contact: bool = False, reset_perturbation: float = 0.0, cache: bool = False, rest_time: float = 30.0):
         self.params = p = TrunkParams() if params is None else params
         if not isinstance(p, TrunkParams):
             raise TypeError(f"`params` must be a TrunkParams, got {type(p).__name__}")
