@@ -116,6 +116,7 @@ def cmd_train(args) -> int:
     from .data import load_dataset, one_step_samples
     from .graph import chain
     from .io import write_atomic
+    from .stability import rest_from_data, stability_report
 
     check_output_path(args.out)
     check_output_path(Path(args.out).with_suffix(".history.csv"))
@@ -125,17 +126,26 @@ def cmd_train(args) -> int:
     _own_output(args, DEFAULT_MODEL)
     ds = load_dataset(args.data)
     x, u, y = one_step_samples(ds)
-    graph = chain(x.shape[1]) if args.plant is None else _matching(plant_from_args(args), ds.x.shape[-2],
-                                                                   u.shape[1], ds.dt).graph
+    plant = None if args.plant is None else _matching(plant_from_args(args), ds.x.shape[-2], u.shape[1], ds.dt)
+    graph = chain(x.shape[1]) if plant is None else plant.graph
     model = GNNDynamics.init(graph, u.shape[1], ds.dt, GNNConfig(), seed=args.seed)
-    cfg = TrainConfig(epochs=args.epochs, seed=args.seed, batch_size=args.batch_size, lr=args.lr)
+    cfg = TrainConfig(epochs=args.epochs, seed=args.seed, batch_size=args.batch_size, lr=args.lr,
+                      rollout_steps=args.rollout_steps, rollout_weight=args.rollout_weight)
     # validation split by whole trajectories (the last tenth), so it is not correlated with training
     n_val = max(1, ds.n_traj // 10)
-    split = (ds.n_traj - n_val) * ds.steps
+    n_tr = ds.n_traj - n_val
+    split = n_tr * ds.steps
     t0 = time.perf_counter()
-    hist = fit(model, x[:split], u[:split], y[:split], config=cfg, val=(x[split:], u[split:], y[split:]))
+    hist = fit(model, x[:split], u[:split], y[:split], config=cfg, val=(x[split:], u[split:], y[split:]),
+               trajectories=(ds.x[:n_tr], ds.u[:n_tr]), val_trajectories=(ds.x[n_tr:], ds.u[n_tr:]))
     seconds = time.perf_counter() - t0
-    save_model(args.out, model)
+    held = ds if args.eval is None else load_dataset(args.eval)
+    if held is not ds and abs(held.dt - ds.dt) > 1e-9 * ds.dt:
+        raise ValueError(f"--eval {args.eval} has dt={held.dt} s but --data has dt={ds.dt} s")
+    x_held, u_held = (ds.x[n_tr:], ds.u[n_tr:]) if held is ds else (held.x, held.u)
+    rest = plant.rest_state() if plant is not None else rest_from_data(ds.x)
+    report = stability_report(model, rest, x_held, u_held)
+    save_model(args.out, model, report=report)
     history = Path(args.out).with_suffix(".history.csv")
     rows = zip(hist.epoch, hist.train_loss, hist.val_loss, hist.lr, hist.elapsed)
     text = "epoch,train_loss,val_loss,lr,elapsed_s\n" + "".join(f"{e},{a:.6e},{b:.6e},{c:.3e},{d:.1f}\n"
@@ -143,6 +153,14 @@ def cmd_train(args) -> int:
     write_atomic(history, text)
     print(f"saved {args.out} and {history.name}: best epoch {hist.best_epoch}, val loss {min(hist.val_loss):.3e}, "
           f"training time {seconds:.0f} s")
+    where = "the validation trajectories" if held is ds else str(args.eval)
+    print(f"stability report (stored in {Path(args.out).name}; open-loop windows from {where}):")
+    for line in report.lines():
+        print(f"  {line}", file=sys.stderr if line.startswith("WARNING") else sys.stdout)
+    if report.unstable:
+        hint = "--rollout-steps 10, " if args.rollout_steps == 1 else "more data near rest, "
+        print(f"  try {hint}a longer --rollout-steps or another seed; an unstable model can still serve MPC over a "
+              "short horizon, but check its open-loop figures first", file=sys.stderr)
     return 0
 
 
@@ -155,15 +173,19 @@ def _matching(plant, n_node: int, nu: int, dt: float):
 
 
 def cmd_evaluate(args) -> int:
-    from .data import evaluate_rmse_mm
-    from .io import load_model
+    from .baselines.table import format_table, shipped_paths, table_one
+    from .io import load_any
 
-    if args.plant is not None:  # the model must be one of this plant's
-        model = load_model(args.model)
-        _matching(plant_from_args(args), model.graph.n_node, model.nu, model.dt)
-    rmse = evaluate_rmse_mm(args.model, args.data)
-    print(f"{'model':<28}{'windows':>8}{'EE RMSE over 1 s [mm]':>26}")
-    print(f"{Path(args.model).name:<28}{rmse.size:>8}{rmse.mean():>17.2f} +- {rmse.std():.2f}")
+    if args.model is None:  # Table I: every shipped model, with the paper's figures
+        paths = shipped_paths(DATA)
+        if not paths:
+            raise FileNotFoundError(f"no shipped model files in {DATA}")
+    else:
+        paths = [args.model]
+        if args.plant is not None:  # the model must be one of this plant's
+            model = load_any(args.model)
+            _matching(plant_from_args(args), model.n_node, model.nu, model.dt)
+    print(format_table(table_one(paths, args.data)))
     return 0
 
 
@@ -185,13 +207,15 @@ def cmd_track(args) -> int:
 
 
 def track_main(args) -> dict:
-    """``gnnmpc-lite track``: closed-loop GNN-MPC on the MuJoCo trunk (or ``--plant``); writes ``--plot/--csv/--json``.
+    """``gnnmpc-lite track``: closed-loop MPC with a model of any kind on the MuJoCo trunk (or ``--plant``); writes
+    ``--plot/--csv/--json``.
 
     ``args`` has ``shape, radius_mm, period, seconds, model`` and optional ``plant, plot, csv, json`` paths.
     Returns the :meth:`TrackingResult.summary` dict.
     """
-    from .io import load_model
-    from .tracking import make_reference, run_tracking, trunk_controller
+    from .baselines.adapter import controller_for
+    from .io import load_any
+    from .tracking import make_reference, run_tracking
 
     for name in ("json", "csv", "plot"):  # every output checked before the run, not after it
         if getattr(args, name, None) is not None:
@@ -202,13 +226,13 @@ def track_main(args) -> dict:
     model_path = Path(args.model)
     if not model_path.is_file():
         raise SystemExit(f"model file not found: {model_path} (train one with `gnnmpc-lite train`)")
-    model = load_model(model_path)
+    model = load_any(model_path)  # any kind: GNN, MLP, Koopman, SSM, each with its MPC (baselines.adapter)
     plant = plant_from_args(args)
     if abs(model.dt - plant.dt) > 1e-9 * plant.dt:
         raise ValueError(f"model {model_path} has dt={model.dt} s but the plant steps dt={plant.dt} s")
     ref = make_reference(args.shape, args.radius_mm, args.period, seconds, plant.rest_state(), plant.dt,
                          base=plant.base_position, orientation=plant.base_orientation)
-    ctrl = trunk_controller(model, plant, ref)
+    ctrl = controller_for(model, plant, ref)
     t0 = time.perf_counter()
 
     def progress(done, total):
@@ -228,12 +252,12 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="gnnmpc-lite", description="Graph Neural MPC with local condensing.")
     sub = parser.add_subparsers(dest="command", required=True)
 
-    p = sub.add_parser("track", help="closed-loop GNN-MPC tracking on the simulated trunk (the main job)")
+    p = sub.add_parser("track", help="closed-loop MPC tracking on the simulated trunk (the main job), any model kind")
     p.add_argument("--shape", choices=("circle", "figure8"), default="circle", help="reference path of the end effector")
     p.add_argument("--radius-mm", type=float, default=40.0, help="circle radius, or half-width of the eight")
     p.add_argument("--period", type=float, default=10.0, help="seconds per lap")
     p.add_argument("--seconds", type=float, default=20.0, help="closed-loop duration")
-    p.add_argument("--model", type=Path, default=DEFAULT_MODEL, help="trained model file (.npz)")
+    p.add_argument("--model", type=Path, default=DEFAULT_MODEL, help="model file (.npz) of any kind: GNN (default), MLP, Koopman or SSM")
     p.add_argument("--plot", type=Path, default=None, help="write the tracking plot here (.png, .pdf, .svg, ...)")
     p.add_argument("--csv", type=Path, default=None, help="write one row per sample here")
     p.add_argument("--json", type=Path, default=None, help="write the summary here")
@@ -244,7 +268,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("bench", help="run a benchmark script from benchmarks/")
     p.add_argument("which", nargs="?", default="scaling",
                    choices=("scaling", "scalability", "linearize", "tracking", "hil", "obstacles", "step",
-                            "family_cache"),
+                            "family_cache", "baselines"),
                    help="which benchmark (benchmarks/NAME.py)")
     p.add_argument("rest", nargs=argparse.REMAINDER, help="arguments passed to the script (e.g. --quick)")
     p.set_defaults(func=cmd_bench)
@@ -260,19 +284,26 @@ def build_parser() -> argparse.ArgumentParser:
                    help="plant description JSON (e.g. data/plants/asl_trunk.json); default the built-in trunk")
     p.set_defaults(func=cmd_collect)
 
-    p = sub.add_parser("train", help="train the trunk GNN on a dataset (one line per epoch)")
-    p.add_argument("--data", type=Path, default=DEFAULT_TRAIN, help="training dataset (from collect)")
+    p = sub.add_parser("train", help="train the GNN on a dataset (one line per epoch), then print and store "
+                                     "its stability report")
+    p.add_argument("--data", type=Path, default=DEFAULT_TRAIN, help="training dataset (gnnmpc-lite collect)")
     p.add_argument("--out", type=Path, default=DEFAULT_MODEL, help="model file to write (+ .history.csv)")
-    p.add_argument("--epochs", type=int, default=100, help="maximum number of epochs")
-    p.add_argument("--batch-size", type=int, default=256, help="samples per minibatch")
+    p.add_argument("--epochs", type=int, default=100, help="maximum epochs (early stopping after 15 without gain)")
+    p.add_argument("--batch-size", type=int, default=256, help="one-step samples per minibatch")
     p.add_argument("--lr", type=float, default=1e-3, help="initial Adam step size")
-    p.add_argument("--seed", type=int, default=0, help="seed of the initial weights and the shuffles")
+    p.add_argument("--seed", type=int, default=0, help="seed of the initial weights and the minibatches")
+    p.add_argument("--rollout-steps", type=int, default=1,
+                   help="H > 1 adds the H-step rollout loss (backpropagation through the rollout); 1 = one-step only")
+    p.add_argument("--rollout-weight", type=float, default=1.0, help="weight of the rollout loss")
+    p.add_argument("--eval", type=Path, default=None,
+                   help="held-out dataset for the report's open-loop RMSE (default: the validation trajectories)")
     p.add_argument("--plant", type=Path, default=None,
                    help="plant description JSON (e.g. data/plants/asl_trunk.json); default the built-in trunk")
     p.set_defaults(func=cmd_train)
 
     p = sub.add_parser("evaluate", help="open-loop end-effector RMSE on the held-out windows (Table I)")
-    p.add_argument("--model", type=Path, default=DEFAULT_MODEL, help="model file to evaluate")
+    p.add_argument("--model", type=Path, default=None,
+                   help="one model file of any kind (default: every shipped model in data/, with the paper's figures)")
     p.add_argument("--data", type=Path, default=DEFAULT_EVAL, help="held-out dataset (windows of 1 s)")
     p.add_argument("--plant", type=Path, default=None,
                    help="plant description JSON (e.g. data/plants/asl_trunk.json); default the built-in trunk")

@@ -16,15 +16,20 @@ from pathlib import Path
 
 import numpy as np
 
+from ._checks import NonFiniteError
 from .gnn import GNNConfig, GNNDynamics, Normalization
 from .graph import Graph
 from .mlp import MLP
 
-__all__ = ["save_model", "load_model", "save_arrays", "load_arrays", "atomic_open", "write_atomic", "MODEL_FORMAT",
-           "MODEL_VERSION"]
+__all__ = ["save_model", "load_model", "load_report", "save_arrays", "load_arrays", "read_scalar", "atomic_open",
+           "write_atomic", "MODEL_FORMAT", "MODEL_VERSION", "BASELINE_FORMATS", "save_baseline", "load_baseline",
+           "load_any", "model_kind"]
 
 MODEL_FORMAT = "gnnmpc-lite/model"
 MODEL_VERSION = 1
+#: Format tags of the Table I baselines (:mod:`gnnmpc_lite.baselines`), one kind each; version ``MODEL_VERSION``.
+BASELINE_FORMATS = {"mlp": "gnnmpc-lite/mlp-model", "koopman": "gnnmpc-lite/koopman-model",
+                    "ssm": "gnnmpc-lite/ssm-model"}
 
 
 def _umask() -> int:
@@ -38,11 +43,14 @@ def atomic_open(path, mode: str = "wb", **kwargs):
     """Open a temporary file next to ``path`` for writing; on success it is fsynced and moved onto ``path``.
 
     ``mode`` is ``"wb"`` or ``"w"`` (``kwargs`` such as ``newline`` go to :func:`open`). Parent directories are
-    created. If the body raises, the temporary file is removed and ``path`` is untouched.
+    created; an existing directory at ``path`` is refused (``ValueError``) before the body runs. If the body
+    raises, the temporary file is removed and ``path`` is untouched.
     """
     if mode not in ("wb", "w"):
         raise ValueError(f"`mode` must be 'wb' or 'w', got {mode!r}")
     path = Path(path)
+    if path.is_dir():  # os.replace would fail only after the whole body ran
+        raise ValueError(f"{path} is a directory; expected a file path to write")
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
@@ -81,6 +89,33 @@ def save_arrays(path, arrays: dict, *, fmt: str, version: int) -> Path:
     return path
 
 
+def _read_npz(path: Path, expected: str) -> dict:
+    """Every array of the ``.npz`` at ``path``, each member's CRC-32 checked; ``ValueError`` naming the file if it
+    is a directory, not a zip, or damaged in any way (``FileNotFoundError`` if it does not exist)."""
+    if path.is_dir():
+        raise ValueError(f"{path} is a directory; expected a {expected} .npz file")
+    if not path.is_file():
+        raise FileNotFoundError(f"no such file: {path}")
+    with open(path, "rb") as fh:
+        magic = fh.read(4)
+    if magic not in (b"PK\x03\x04", b"PK\x05\x06"):
+        raise ValueError(f"{path} is not an .npz file (it does not start with the zip signature 'PK'; "
+                         f"first bytes {magic!r}): expected a {expected} file written by gnnmpc-lite")
+    try:
+        # Check every member's CRC-32 first: numpy stops reading at the size its own header states, so a damaged
+        # .npy header (a shape or header length one bit off) would otherwise load shifted or truncated data.
+        with zipfile.ZipFile(path) as zf:
+            bad = zf.testzip()
+        if bad is not None:
+            raise ValueError(f"member {bad!r} fails its CRC-32 check")
+        with np.load(path, allow_pickle=False) as data:
+            arrays = {key: data[key] for key in data.files}
+    except Exception as exc:  # noqa: BLE001 -- any failure to parse the bytes is a bad file, whatever zip/numpy raise
+        raise ValueError(f"{path} is not a readable .npz file (truncated or corrupted?): "
+                         f"{type(exc).__name__}: {exc}") from exc
+    return arrays
+
+
 def load_arrays(path, *, fmt: str, versions: tuple[int, ...]) -> dict:
     """Read a file written by :func:`save_arrays`, checking its format tag and version.
 
@@ -92,23 +127,35 @@ def load_arrays(path, *, fmt: str, versions: tuple[int, ...]) -> dict:
         If the file is truncated, corrupted, not an ``.npz``, of another format, or of an unknown version.
     """
     path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"no such file: {path}")
-    try:
-        with np.load(path, allow_pickle=False) as data:
-            arrays = {key: data[key] for key in data.files}
-    except (zipfile.BadZipFile, EOFError, OSError, ValueError, KeyError) as exc:
-        raise ValueError(f"{path} is not a readable .npz file (truncated or corrupted?): {exc}") from exc
-    got = str(arrays.get("format", "<none>"))
+    arrays = _read_npz(path, fmt)
+    tag = arrays.get("format")
+    got = str(tag) if tag is not None and tag.shape == () and tag.dtype.kind == "U" else "<none>"
     if got != fmt:
         raise ValueError(f"{path} is not a {fmt!r} file: its format tag is {got!r}")
-    version = int(arrays.get("version", -1))
-    if version not in versions:
-        raise ValueError(f"{path} has {fmt} version {version}; this gnnmpc-lite reads versions {list(versions)}")
+    version = arrays.get("version")
+    if version is None or version.shape != () or version.dtype.kind not in "iu":
+        shown = "missing" if version is None else f"{version.dtype} array of shape {version.shape}"
+        raise ValueError(f"{path}: `version` must be one integer, got {shown}")
+    if int(version) not in versions:
+        raise ValueError(f"{path} has {fmt} version {int(version)}; this gnnmpc-lite reads versions {list(versions)}")
     return arrays
 
 
-def save_model(path, model: GNNDynamics) -> Path:
+def read_scalar(arrays: dict, key: str, path, kinds: str = "f"):
+    """Entry ``key`` of a loaded file as a Python scalar, refusing a missing entry, any shape but (), or a dtype
+    kind outside ``kinds`` (``"f"`` float, ``"i"``/``"u"`` integer, ``"U"`` string) with a ``ValueError`` naming
+    the file. Integer entries are accepted where ``"f"`` is asked for."""
+    if key not in arrays:
+        raise ValueError(f"{path}: entry `{key}` is missing")
+    arr = arrays[key]
+    allowed = kinds + ("iu" if "f" in kinds else "")
+    if arr.shape != () or arr.dtype.kind not in allowed:
+        raise ValueError(f"{path}: entry `{key}` must be a single value of kind {kinds!r}, got {arr.dtype} array of "
+                         f"shape {arr.shape}")
+    return str(arr) if arr.dtype.kind == "U" else arr.item()
+
+
+def save_model(path, model: GNNDynamics, report=None) -> Path:
     """Save architecture, weights, normalisation, graph and ``dt`` of ``model`` to one ``.npz`` file.
 
     Parameters
@@ -116,6 +163,8 @@ def save_model(path, model: GNNDynamics) -> Path:
     path : str or Path
         Target file (parent directories are created).
     model : GNNDynamics
+    report : StabilityReport, optional
+        Stored as the JSON entry ``report`` (:func:`load_report` reads it back; :func:`load_model` ignores it).
 
     Returns
     -------
@@ -136,6 +185,13 @@ def save_model(path, model: GNNDynamics) -> Path:
         for layer, (w, b) in enumerate(zip(net.weights, net.biases)):
             arrays[f"{net_name}_W{layer}"] = w
             arrays[f"{net_name}_b{layer}"] = b
+    bad = [k for k, v in arrays.items() if np.asarray(v).dtype.kind == "f" and not np.all(np.isfinite(v))]
+    if bad:  # load_model would refuse the file: do not overwrite a good one with it
+        raise NonFiniteError(f"refusing to save a model with non-finite entries in {', '.join(bad)} (diverged training?)")
+    if report is not None:
+        if not callable(getattr(report, "to_json", None)):
+            raise TypeError(f"`report` must be a StabilityReport, got {type(report).__name__}")
+        arrays["report"] = np.array(report.to_json())
     return save_arrays(path, arrays, fmt=MODEL_FORMAT, version=MODEL_VERSION)
 
 
@@ -149,23 +205,99 @@ def load_model(path) -> GNNDynamics:
     """
     a = load_arrays(path, fmt=MODEL_FORMAT, versions=(MODEL_VERSION,))
     try:
-        cfg_dict = json.loads(str(a["config"]))
+        cfg_dict = json.loads(read_scalar(a, "config", path, "U"))
         config = GNNConfig(psi_hidden=tuple(cfg_dict["psi_hidden"]), msg_dim=int(cfg_dict["msg_dim"]),
                            phi_hidden=tuple(cfg_dict["phi_hidden"]))
-        graph = Graph(a["senders"], a["receivers"], int(a["n_node"]))
+        nu, dt = read_scalar(a, "nu", path, "iu"), read_scalar(a, "dt", path)
+        n_node = read_scalar(a, "n_node", path, "iu")
+        if not (np.isfinite(dt) and dt > 0):
+            raise ValueError(f"`dt` must be a finite number > 0, got {dt}")
+        graph = Graph(a["senders"], a["receivers"], int(n_node))
         norm = Normalization(*(a[f"norm_{name}"] for name in Normalization.FIELDS))
         nets = {}
         for net_name, hidden in (("psi", config.psi_hidden), ("phi", config.phi_hidden)):
             n_layer = len(hidden) + 1
             nets[net_name] = MLP([a[f"{net_name}_W{i}"] for i in range(n_layer)],
                                  [a[f"{net_name}_b{i}"] for i in range(n_layer)])
-        model = GNNDynamics(graph, int(a["nu"]), float(a["dt"]), nets["psi"], nets["phi"], norm, config)
-    except (KeyError, TypeError, json.JSONDecodeError) as exc:
+        model = GNNDynamics(graph, int(nu), float(dt), nets["psi"], nets["phi"], norm, config)
+    except (KeyError, TypeError, AttributeError, IndexError, json.JSONDecodeError) as exc:
         raise ValueError(f"{path} is a {MODEL_FORMAT} file with missing or malformed entries: {exc!r}") from exc
     except ValueError as exc:
+        if str(exc).startswith(str(path)):
+            raise
         raise ValueError(f"{path} holds an inconsistent model: {exc}") from exc
     widths_ok = (model.psi.sizes[1:-1] == list(config.psi_hidden) and model.phi.sizes[1:-1] == list(config.phi_hidden)
                  and model.psi.n_out == config.msg_dim)
     if not widths_ok:
         raise ValueError(f"{path}: stored weights do not match the stored architecture {config}")
     return model
+
+
+def load_report(path):
+    """The :class:`~gnnmpc_lite.stability.StabilityReport` stored in a model file, or None if it has none.
+
+    Raises
+    ------
+    ValueError
+        On a bad file (as :func:`load_model`) or a malformed report entry.
+    """
+    from .stability import StabilityReport
+
+    a = load_arrays(path, fmt=MODEL_FORMAT, versions=(MODEL_VERSION,))
+    if "report" not in a:
+        return None
+    entry = a["report"]
+    try:
+        if entry.shape != () or entry.dtype.kind != "U":
+            raise ValueError(f"expected one string, got {entry.dtype} array of shape {entry.shape}")
+        return StabilityReport.from_json(str(entry))
+    except (ValueError, TypeError) as exc:
+        raise ValueError(f"{path}: malformed stability report entry: {exc}") from exc
+
+
+def _baseline_codec(kind: str):
+    from .baselines import koopman, mlp_model, ssm
+
+    return {"mlp": (mlp_model.mlp_arrays, mlp_model.mlp_from_arrays),
+            "koopman": (koopman.koopman_arrays, koopman.koopman_from_arrays),
+            "ssm": (ssm.ssm_arrays, ssm.ssm_from_arrays)}[kind]
+
+
+def save_baseline(path, model) -> Path:
+    """Save a baseline model (its ``kind`` attribute: ``mlp``, ``koopman`` or ``ssm``) under its own format tag."""
+    kind = getattr(model, "kind", None)
+    if kind not in BASELINE_FORMATS:
+        raise TypeError(f"`model` must be an MLPDynamics, KoopmanModel or SSMModel, got {type(model).__name__}")
+    to_arrays, _ = _baseline_codec(kind)
+    return save_arrays(path, to_arrays(model), fmt=BASELINE_FORMATS[kind], version=MODEL_VERSION)
+
+
+def load_baseline(path, kind: str):
+    """Load a baseline of ``kind``; a file of another kind (or a GNN) is refused by its format tag."""
+    if kind not in BASELINE_FORMATS:
+        raise ValueError(f"`kind` must be one of {sorted(BASELINE_FORMATS)}, got {kind!r}")
+    a = load_arrays(path, fmt=BASELINE_FORMATS[kind], versions=(MODEL_VERSION,))
+    _, from_arrays = _baseline_codec(kind)
+    try:
+        return from_arrays(a)
+    except (KeyError, TypeError, json.JSONDecodeError) as exc:
+        raise ValueError(f"{path} is a {BASELINE_FORMATS[kind]} file with missing or malformed entries: {exc!r}") from exc
+    except ValueError as exc:
+        raise ValueError(f"{path} holds an inconsistent {kind} model: {exc}") from exc
+
+
+def model_kind(path) -> str:
+    """``"gnn"``, ``"mlp"``, ``"koopman"`` or ``"ssm"`` from a model file's format tag (ValueError otherwise)."""
+    path = Path(path)
+    tag = _read_npz(path, "model").get("format")
+    tag = str(tag) if tag is not None and tag.shape == () and tag.dtype.kind == "U" else "<none>"
+    kinds = {MODEL_FORMAT: "gnn", **{v: k for k, v in BASELINE_FORMATS.items()}}
+    if tag not in kinds:
+        raise ValueError(f"{path} is not a model file: its format tag is {tag!r}, expected one of {sorted(kinds)}")
+    return kinds[tag]
+
+
+def load_any(path):
+    """Load a model of any kind (:func:`model_kind`): a ``GNNDynamics`` or a baseline."""
+    kind = model_kind(path)
+    return load_model(path) if kind == "gnn" else load_baseline(path, kind)
