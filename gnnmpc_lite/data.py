@@ -30,7 +30,10 @@ DEFAULT_MODEL = DATA_DIR / "trunk_gnn.npz"
 DEFAULT_TRAIN = DATA_DIR / "trunk_train.npz"
 DEFAULT_EVAL = DATA_DIR / "trunk_eval.npz"
 
-__all__ = ["DATA_DIR", "DEFAULT_EVAL", "DEFAULT_MODEL", "DEFAULT_TRAIN", "Dataset", "collect", "evaluate_rmse_mm", "load_dataset", "one_step_samples", "open_loop_rmse", "windows"]
+__all__ = [
+    "DATA_DIR", "DEFAULT_EVAL", "DEFAULT_MODEL", "DEFAULT_TRAIN", "Dataset", "collect", "evaluate_rmse_mm",
+    "load_dataset", "one_step_samples", "open_loop_rmse", "windows"
+]
 
 DATASET_FORMAT = "gnnmpc-lite/dataset"
 DATASET_VERSION = 1
