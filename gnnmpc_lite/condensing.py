@@ -206,16 +206,7 @@ class Condenser:
         N, M, nx, nu = self.shape
         n = N * nu
         need, pattern, n_c = self._set_layout(node_rows, cost_terms)
-        H, g = self._H0.copy(), self._g0.copy()
-        offset = self._offset0
-        if self._rate is not None:
-            Su = self._rate @ u_prev
-            g[:nu] -= Su
-            offset += 0.5 * float(u_prev @ Su)
-        C = np.zeros((n_c, n))
-        C[np.arange(n), np.arange(n)] = 1.0
-        lo, up = np.full(n_c, -np.inf), np.full(n_c, np.inf)
-        lo[:n], up[:n] = self._bounds
+        H, g, offset, C, lo, up = self._input_terms(u_prev, n_c)
         d, table, edge, (pad_i, pad_a), A_row = self._d, self._table, self._edge, self._pad, self._A_row
         work, bufs = self._work, self._bufs
         # Stage buffer [w_k | Gamma_{u,k}] of shape (M, nx, 1 + k nu): column 0 is the free response, the rest the
@@ -284,6 +275,23 @@ class Condenser:
             g += T[1:, 0]
             offset += 0.5 * float(T[0, 0])
         return CondensedQP(H=H, g=g, C=C, l=lo, u=up, offset=float(offset), C_pattern=pattern, convex=True)
+
+    def _input_terms(self, u_prev, n_c):
+        r"""The per-step start of every path: :math:`H = \bar R + D^\top \bar S D`, :math:`g = -\bar R u^r - E_0^\top
+        S u_{-1}`, the cost's constant, and ``C`` (``n_c`` rows) holding the identity rows of the input bounds."""
+        N, M, nx, nu = self.shape
+        n = N * nu
+        H, g = self._H0.copy(), self._g0.copy()
+        offset = self._offset0
+        if self._rate is not None:
+            Su = self._rate @ u_prev
+            g[:nu] -= Su
+            offset += 0.5 * float(u_prev @ Su)
+        C = np.zeros((n_c, n))
+        C[np.arange(n), np.arange(n)] = 1.0
+        lo, up = np.full(n_c, -np.inf), np.full(n_c, np.inf)
+        lo[:n], up[:n] = self._bounds
+        return H, g, offset, C, lo, up
 
     def _stage_rows(self, k, node_rows):
         """The constraint rows ``(node, coef, rhs)`` of stage ``k``: the static ones, then the node rows."""

@@ -158,7 +158,7 @@ def toeplitz_update(condenser, lin, x_ref, x0, u_prev, node_rows, cost_terms, st
     E = G[..., 0] - x_ref  # w_k - x^r_k, (N+1, M, nx)
     # --- Hessian and gradient in the block-reversed order j' = N-1-j
     Hr, gr = np.zeros((n, n)), np.zeros(n)
-    offset = condenser._offset0
+    offset = 0.0  # the input cost's constant comes with the input part below
     if plan.stage0 is not None:
         offset += 0.5 * float(np.sum(plan.stage0.residual(E[:1]) ** 2))
     for rows, ks, alphas in plan.groups:
@@ -183,17 +183,11 @@ def toeplitz_update(condenser, lin, x_ref, x0, u_prev, node_rows, cost_terms, st
             stats.add("gradient", 2 * Ft.size * ks.size)
     if cost_terms is not None:
         offset += _cost_rows(G, cost_terms, Hr, gr, N, nu, stats)
-    H = Hr.reshape(N, nu, N, nu)[::-1, :, ::-1, :].reshape(n, n) + condenser._H0
-    g = gr.reshape(N, nu)[::-1].ravel() + condenser._g0
-    if condenser._rate is not None:
-        Su = condenser._rate @ u_prev
-        g[:nu] -= Su
-        offset += 0.5 * float(u_prev @ Su)
-    # --- constraints: input bounds, then node rows by stage (slices of P)
-    C = np.zeros((n_c, n))
-    C[np.arange(n), np.arange(n)] = 1.0
-    lo, up = np.full(n_c, -np.inf), np.full(n_c, np.inf)
-    lo[:n], up[:n] = condenser._bounds
+    # --- the input part and the bound rows (as the generic path), then node rows by stage (slices of P)
+    H, g, offset0, C, lo, up = condenser._input_terms(u_prev, n_c)
+    H += Hr.reshape(N, nu, N, nu)[::-1, :, ::-1, :].reshape(n, n)
+    g += gr.reshape(N, nu)[::-1].ravel()
+    offset += offset0
     row0 = n
     for k in range(N + 1):
         for node_r, coef, rhs in condenser._stage_rows(k, node_rows):
