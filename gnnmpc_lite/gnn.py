@@ -51,7 +51,8 @@ __all__ = ["GNNConfig", "GNNDynamics", "Normalization"]
 
 
 
-_PARAMETERS = ("psi", "phi", "norm", "dt", "graph")  # assigning any of these drops the folded networks
+_PARAMETERS = ("psi", "phi", "norm", "dt", "graph")
+_TINY = np.finfo(np.float64).tiny  # smallest normal float64; below it, a weight contributes < 1e-300  # assigning any of these drops the folded networks
 
 
 @dataclass(frozen=True, eq=False)
@@ -72,6 +73,8 @@ def _fold_mlp(net: MLP, r, mu_r, out_scale=None, out_shift=None) -> MLP:
     if out_scale is not None:
         W[-1] = W[-1] * out_scale
         b[-1] = b[-1] * out_scale + out_shift
+    for a in W + b:  # subnormal weights (dead units after l2 decay) change nothing but make BLAS ~3x slower
+        a[np.abs(a) < _TINY] = 0.0
     folded = object.__new__(MLP)  # trusted: derived from a validated MLP (may be non-finite mid-divergence)
     folded.weights, folded.biases = W, b
     return folded

@@ -265,3 +265,23 @@ def test_linear_model_refuses_out_of_range_stage():
 def test_complex_input_refused():
     with pytest.raises(TypeError, match="complex"):
         _model(chain(2)).step(np.zeros((2, 6), dtype=complex), np.zeros(2))
+
+
+def test_subnormal_weights_are_flushed_in_the_folded_networks_without_changing_the_output():
+    """Dead units after l2 decay leave weights below the smallest normal float (the shipped model has 683); BLAS
+    runs ~3x slower on them. The folded networks flush them to zero; the output is unchanged to rounding."""
+    model = _model(chain(4))
+    rng = np.random.default_rng(7)
+    W = model.phi.weights[1]
+    idx = rng.choice(W.size, 200, replace=False)
+    W.flat[idx] = rng.choice([-1, 1], 200) * 1e-310
+    model.params_changed()
+    assert np.all(model._folded().phi.weights[1].flat[idx] == 0.0)
+    x, u = rng.normal(size=(4, 6)), rng.normal(size=2)
+    nm = model.norm  # oracle: the stored (unflushed) networks on normalised features
+    g = model.graph
+    msg = np.zeros((4, model.psi.n_out))
+    for s, r in zip(g.senders, g.receivers):
+        msg[r] += model.psi((x[r] - x[s] - nm.e_mean) / nm.e_std)
+    z = np.concatenate([(x - nm.x_mean) / nm.x_std, msg, np.tile((u - nm.u_mean) / nm.u_std, (4, 1))], axis=1)
+    np.testing.assert_allclose(model.forward(x, u), model.phi(z) * nm.dv_std + nm.dv_mean, rtol=1e-12, atol=1e-14)
