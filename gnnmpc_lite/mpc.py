@@ -218,22 +218,26 @@ class SQPRTIController:
         N, nu = self._shape
         if self.u_plan is None:
             return np.broadcast_to(x0, (N + 1,) + x0.shape), np.zeros((N, nu))
-        u_hat = np.concatenate([self.u_plan[1:], self.u_plan[-1:]], axis=0)
+        u_hat = self._shifted_plan()
         return self.model.rollout(x0, u_hat), u_hat
+
+    def _shifted_plan(self) -> np.ndarray | None:
+        r""":math:`(u^*_1, \dots, u^*_{N-1}, u^*_{N-1})`, the previous plan shifted by one stage (``None`` without one)."""
+        if self.u_plan is None:
+            return None
+        return np.concatenate([self.u_plan[1:], self.u_plan[-1:]], axis=0)
 
     def _nominal_and_linearization(self, x0, times):
         """Steps 1-2, in one forward sweep when the model offers ``linearize_rollout``."""
         t0 = time.perf_counter()
         one_pass = getattr(self.model, "linearize_rollout", None)
         if self.sensitivities == "frozen":  # a real rollout from the first step on, then one stage of Jacobians
-            N, nu = self._shape
-            u_hat = np.zeros((N, nu)) if self.u_plan is None else np.concatenate([self.u_plan[1:], self.u_plan[-1:]])
+            u_hat = np.zeros(self._shape) if self.u_plan is None else self._shifted_plan()
             x_hat = self.model.rollout(x0, u_hat)
             t1 = time.perf_counter()
             lin = self.model.linearize_frozen(x_hat, u_hat)
         elif self.u_plan is not None and one_pass is not None:
-            N, nu = self._shape
-            u_hat = np.concatenate([self.u_plan[1:], self.u_plan[-1:]], axis=0)
+            u_hat = self._shifted_plan()
             x_hat, lin = one_pass(x0, u_hat)
             t1 = t0
         else:
@@ -261,7 +265,7 @@ class SQPRTIController:
             raise ValueError(f"`x` must have shape ({self.ocp.n_node}, {self.ocp.nx}), got {x0.shape}")
         times = dict.fromkeys(TIMING_KEYS, 0.0)
         status, u_star = QPStatus.NON_FINITE_MEASUREMENT, None
-        u_shift = None if self.u_plan is None else np.concatenate([self.u_plan[1:], self.u_plan[-1:]], axis=0)
+        u_shift = self._shifted_plan()  # the fallback plan, should this step fail
         if np.all(np.isfinite(x0)):
             x0 = x0.copy()  # the caller may reuse its state buffer; plan_states must not see the change
             self._x0 = x0

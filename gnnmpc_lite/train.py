@@ -30,7 +30,7 @@ from ._checks import as_float_array
 from .gnn import NX, GNNDynamics, Normalization
 from .train_rollout import Windows, _gather, rollout_loss_and_grads
 
-__all__ = ["TrainConfig", "History", "fit", "loss_and_grads", "fit_normalization", "node_weights"]
+__all__ = ["TrainConfig", "History", "fit", "loss_and_grads", "fit_normalization", "node_weights", "train_loop"]
 
 
 @dataclass(frozen=True)
@@ -311,34 +311,63 @@ def fit(model: GNNDynamics, x, u, x_next, *, config: TrainConfig | None = None, 
             loss += rho * val_roll.loss(model, weight, val_roll.starts[::h])
         return loss
 
-    params = model.psi.params + model.phi.params
+    def batch_loss(b):
+        loss, grads = loss_and_grads(model, x[b], u[b], x_next[b], weight, config.l2)
+        if roll is not None and rho:
+            pick = roll.starts[rng.integers(0, len(roll.starts), config.windows_per_batch)]
+            r_loss, r_grads = rollout_loss_and_grads(model, *_gather(roll.x, roll.u, pick, h), weight)
+            loss += rho * r_loss
+            grads = [g + rho * rg for g, rg in zip(grads, r_grads)]
+        return loss, grads
+
+    return train_loop(model.psi.params + model.phi.params, batch_loss, val_objective, x.shape[0], config, rng,
+                      log=log, changed=model.params_changed)
+
+
+def train_loop(params, batch_loss, val_loss_fn, n_samples: int, config: TrainConfig, rng, *, log=print,
+               changed=None) -> History:
+    """The optimiser loop shared by every model trained here (the GNN, the MLP baseline): Adam over shuffled
+    minibatches, the patience schedule on the validation loss, early stopping, the best epoch's parameters restored.
+
+    Parameters
+    ----------
+    params : list of ndarray
+        Updated in place.
+    batch_loss : callable
+        ``batch_loss(indices) -> (loss, grads)`` for one minibatch, ``grads`` in the order of ``params``.
+    val_loss_fn : callable
+        ``val_loss_fn() -> float``, the validation objective after each epoch.
+    n_samples : int
+        Training samples; each epoch visits a permutation of them drawn from ``rng``.
+    config : TrainConfig
+    rng : numpy.random.Generator
+    log : callable or None
+        One line per epoch.
+    changed : callable, optional
+        Called after every parameter update (e.g. ``GNNDynamics.params_changed`` to refold the networks).
+    """
     opt = _Adam(params, config.lr)
-    hist = History(initial_val_loss=val_objective())
+    hist = History(initial_val_loss=val_loss_fn())
     best, best_params, since_best, since_lr = np.inf, [p.copy() for p in params], 0, 0
     t0 = time.perf_counter()
-    s = x.shape[0]
     for epoch in range(1, config.epochs + 1):
-        order = rng.permutation(s)
+        order = rng.permutation(n_samples)
         total = 0.0
-        for start in range(0, s, config.batch_size):
+        for start in range(0, n_samples, config.batch_size):
             b = order[start:start + config.batch_size]
-            loss, grads = loss_and_grads(model, x[b], u[b], x_next[b], weight, config.l2)
-            if roll is not None and rho:
-                pick = roll.starts[rng.integers(0, len(roll.starts), config.windows_per_batch)]
-                r_loss, r_grads = rollout_loss_and_grads(model, *_gather(roll.x, roll.u, pick, h), weight)
-                loss += rho * r_loss
-                grads = [g + rho * rg for g, rg in zip(grads, r_grads)]
+            loss, grads = batch_loss(b)
             opt.step(grads)
-            model.params_changed()  # the folded networks are rebuilt from the updated weights
+            if changed is not None:
+                changed()
             total += loss * b.size
-        val_loss = val_objective()
+        val_loss = val_loss_fn()
         hist.epoch.append(epoch)
-        hist.train_loss.append(total / s)
+        hist.train_loss.append(total / n_samples)
         hist.val_loss.append(val_loss)
         hist.lr.append(opt.lr)
         hist.elapsed.append(time.perf_counter() - t0)
         if log is not None:
-            log(f"epoch {epoch:4d}  train {total / s:.4e}  val {val_loss:.4e}  lr {opt.lr:.1e}  "
+            log(f"epoch {epoch:4d}  train {total / n_samples:.4e}  val {val_loss:.4e}  lr {opt.lr:.1e}  "
                 f"{hist.elapsed[-1]:7.1f} s")
         if not np.isfinite(val_loss):
             hist.stopped = f"non-finite validation loss at epoch {epoch}; kept the best epoch's parameters"
@@ -357,7 +386,8 @@ def fit(model: GNNDynamics, x, u, x_next, *, config: TrainConfig | None = None, 
                 break
     for p, b in zip(params, best_params):
         p[...] = b
-    model.params_changed()
+    if changed is not None:
+        changed()
     return hist
 
 

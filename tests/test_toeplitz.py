@@ -10,6 +10,8 @@ from gnnmpc_lite.ocp import OCP, NodeConstraint, tracking_ocp
 from gnnmpc_lite.oracles import dense_condense
 from gnnmpc_lite.terms import CostTerms, NodeRows
 
+from test_condensing import assert_qp_close
+
 NX = 6
 
 GRAPHS = {
@@ -55,18 +57,6 @@ def make_ocp(M, N, nu, seed, kind):
     return OCP(horizon=N, Q=Q, R=R, x_ref=rng.standard_normal((N + 1, M, NX)), u_ref=rng.standard_normal((N, nu)),
                u_min=-np.ones(nu), u_max=2 * np.ones(nu), state_constraints=cons,
                rate=rng.uniform(0.1, 1.0, nu), u_prev=rng.standard_normal(nu))
-
-
-def assert_qp_close(a, b, rtol=1e-10):
-    for name in ("H", "g", "C", "l", "u"):
-        x, y = getattr(a, name), getattr(b, name)
-        assert x.shape == y.shape, name
-        fin = np.isfinite(y)
-        np.testing.assert_array_equal(np.isfinite(x), fin, err_msg=name)
-        np.testing.assert_array_equal(x[~fin], y[~fin], err_msg=name)
-        scale = max(1.0, np.max(np.abs(y[fin]), initial=0.0))
-        assert np.max(np.abs(x[fin] - y[fin]), initial=0.0) <= rtol * scale, name
-    assert abs(a.offset - b.offset) <= rtol * max(1.0, abs(b.offset))
 
 
 KINDS = ("time-varying full", "terminal weight", "diagonal, two groups", "end node only")

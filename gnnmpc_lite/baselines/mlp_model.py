@@ -15,13 +15,12 @@ the GNN, :math:`A^{ij} = [\Delta t D^{ij}; D^{ij}]` (plus the integrator on the 
 
 Training (:func:`fit_mlp`) minimises the GNN's loss (:mod:`gnnmpc_lite.train`: weighted one-step MSE, the same
 default weights, :math:`\ell_2` on the weight matrices) with the same Adam, minibatching and patience schedule
-(``train._Adam`` and :class:`~gnnmpc_lite.train.TrainConfig`).
+(:func:`~gnnmpc_lite.train.train_loop` and :class:`~gnnmpc_lite.train.TrainConfig`).
 """
 
 from __future__ import annotations
 
 import json
-import time
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -30,7 +29,7 @@ from .._checks import as_float_array
 from ..graph import Graph
 from ..linear import LinearGraphDynamics
 from ..mlp import MLP
-from ..train import History, TrainConfig, _Adam
+from ..train import History, TrainConfig, train_loop
 
 __all__ = ["MLPDynamics", "complete_graph", "fit_mlp"]
 
@@ -206,40 +205,10 @@ def fit_mlp(model: MLPDynamics, x, u, x_next, *, val, config: TrainConfig | None
     dv = (x_next[..., 3:] - x[..., 3:]).reshape(x.shape[0], -1)
     model.norm = {"x_mean": X.mean(0), "x_std": np.maximum(X.std(0), 1e-8), "u_mean": u.mean(0),
                   "u_std": np.maximum(u.std(0), 1e-8), "dv_mean": dv.mean(0), "dv_std": np.maximum(dv.std(0), 1e-8)}
-    params = model.net.params
-    opt = _Adam(params, config.lr)
     rng = np.random.default_rng(config.seed)
-    hist = History(initial_val_loss=_batched_loss(model, xv, uv, yv, weight))
-    best, best_params, since_best, since_lr, t0 = np.inf, [p.copy() for p in params], 0, 0, time.perf_counter()
-    for epoch in range(1, config.epochs + 1):
-        order, total = rng.permutation(x.shape[0]), 0.0
-        for a in range(0, x.shape[0], config.batch_size):
-            b = order[a:a + config.batch_size]
-            loss, grads = model.loss_and_grads(x[b], u[b], x_next[b], weight, config.l2)
-            opt.step(grads)
-            total += loss * b.size
-        val_loss = _batched_loss(model, xv, uv, yv, weight)
-        for key, v in (("epoch", epoch), ("train_loss", total / x.shape[0]), ("val_loss", val_loss), ("lr", opt.lr),
-                       ("elapsed", time.perf_counter() - t0)):
-            getattr(hist, key).append(v)
-        if log is not None:
-            log(f"epoch {epoch:4d}  train {total / x.shape[0]:.4e}  val {val_loss:.4e}  lr {opt.lr:.1e}  "
-                f"{hist.elapsed[-1]:7.1f} s")
-        if not np.isfinite(val_loss):
-            hist.stopped = f"non-finite validation loss at epoch {epoch}"
-            break
-        if val_loss < best:
-            best, since_best, since_lr, hist.best_epoch = val_loss, 0, 0, epoch
-            best_params = [p.copy() for p in params]
-        else:
-            since_best, since_lr = since_best + 1, since_lr + 1
-            if since_lr >= config.patience:
-                opt.lr, since_lr = max(opt.lr * config.lr_factor, config.min_lr), 0
-            if since_best >= config.stop_patience:
-                break
-    for p, b in zip(params, best_params):
-        p[...] = b
-    return hist
+    return train_loop(model.net.params,
+                      lambda b: model.loss_and_grads(x[b], u[b], x_next[b], weight, config.l2),
+                      lambda: _batched_loss(model, xv, uv, yv, weight), x.shape[0], config, rng, log=log)
 
 
 def mlp_arrays(model: MLPDynamics) -> dict:
