@@ -43,6 +43,7 @@ import numpy as np
 from ._checks import as_float_array, as_int
 from .gnn_config import NX, GNNConfig, Normalization
 from .gnn_jacobian import frozen_blocks, jacobian_blocks
+from .gnn_predict import Predictor
 from .graph import Graph
 from .linear import LinearGraphDynamics
 from .mlp import MLP
@@ -51,7 +52,8 @@ __all__ = ["GNNConfig", "GNNDynamics", "Normalization"]
 
 
 
-_PARAMETERS = ("psi", "phi", "norm", "dt", "graph", "node_attr", "node_rest")
+_PARAMETERS = ("psi", "phi", "norm", "dt", "graph", "node_attr", "node_rest", "forward_dtype")
+_FORWARD_DTYPES = ("float64", "float32")
 _TINY = np.finfo(np.float64).tiny  # smallest normal float64; below it, a weight contributes < 1e-300  # assigning any of these drops the folded networks
 
 
@@ -111,6 +113,9 @@ class GNNDynamics:
         Static node attributes :math:`a^i`, the last ``attr_dim`` inputs of :math:`\\phi` (``config.attr_dim > 0``).
     node_rest : ndarray, shape (M, 6), optional
         Rest states :math:`\\bar x^i`: both networks see the deviations :math:`x^i - \\bar x^i` (``config.rest_offset``).
+    forward_dtype : {"float64", "float32"}
+        Precision of the predictions :meth:`step` and :meth:`rollout` (:mod:`gnnmpc_lite.gnn_predict`; the
+        states stay float64). The linearization and training always run in float64. Not stored in model files.
 
     Notes
     -----
@@ -127,6 +132,7 @@ class GNNDynamics:
     config: GNNConfig = field(default_factory=GNNConfig)
     node_attr: np.ndarray | None = None
     node_rest: np.ndarray | None = None
+    forward_dtype: str = "float64"
 
     def __post_init__(self):
         if not isinstance(self.graph, Graph):
@@ -141,6 +147,8 @@ class GNNDynamics:
         if self.phi.n_in != want or self.phi.n_out != 3:
             raise ValueError(f"`phi` must map {want} -> 3, got {self.phi.n_in} -> {self.phi.n_out}")
         self.norm.validate(self.nu)
+        if not isinstance(self.forward_dtype, str) or self.forward_dtype not in _FORWARD_DTYPES:
+            raise ValueError(f"`forward_dtype` must be one of {_FORWARD_DTYPES}, got {self.forward_dtype!r}")
         self.node_attr, self.node_rest = self._check_static(self.node_attr, self.node_rest, self.graph)
 
     def _check_static(self, node_attr, node_rest, graph):
@@ -175,11 +183,18 @@ class GNNDynamics:
         node_rest : array_like, shape (graph.n_node, 6), optional
             Required when ``config.rest_offset``.
         """
-        return GNNDynamics(graph, self.nu, self.dt, self.psi, self.phi, self.norm, self.config, node_attr, node_rest)
+        return GNNDynamics(graph, self.nu, self.dt, self.psi, self.phi, self.norm, self.config, node_attr, node_rest,
+                           self.forward_dtype)
+
+    def with_forward_dtype(self, dtype: str) -> "GNNDynamics":
+        """The same model (sharing the weights) predicting in ``dtype`` (``"float32"`` or ``"float64"``)."""
+        return GNNDynamics(self.graph, self.nu, self.dt, self.psi, self.phi, self.norm, self.config, self.node_attr,
+                           self.node_rest, dtype)
 
     def __setattr__(self, name, value):
         if name in _PARAMETERS:
             self.__dict__.pop("_fold", None)
+            self.__dict__.pop("_predict", None)
         super().__setattr__(name, value)
 
     @classmethod
@@ -219,6 +234,15 @@ class GNNDynamics:
     def params_changed(self) -> None:
         """Drop the cached folded networks after an in-place change of weights or normalisation."""
         self.__dict__.pop("_fold", None)
+        self.__dict__.pop("_predict", None)
+
+    def predictor(self) -> Predictor:
+        """The one-step map for predictions (:mod:`gnnmpc_lite.gnn_predict`), cached like :meth:`folded`."""
+        pred = self.__dict__.get("_predict")
+        if pred is None:
+            pred = self.__dict__["_predict"] = Predictor(self.folded(), self.graph, self.nu, self.config,
+                                                         self.node_attr, self.node_rest, self.forward_dtype)
+        return pred
 
     # ------------------------------------------------------------------ the one forward implementation
     def folded(self) -> _Folded:
@@ -381,7 +405,7 @@ class GNNDynamics:
         ndarray, shape (..., M, 6)
         """
         x, u = self._check(x, u)
-        return self.integrate(x, self.forward_pass(x, u))
+        return self.integrate(x, self.predictor().dv(x, u))
 
     def rollout(self, x0, us) -> np.ndarray:
         """Simulate from ``x0 (M, 6)`` under inputs ``us (T, nu)``; returns ``(T+1, M, 6)``, ``[0] = x0``."""
@@ -389,8 +413,9 @@ class GNNDynamics:
         us = as_float_array(us, "us", (None, self.nu))
         xs = np.empty((us.shape[0] + 1,) + x0.shape)
         xs[0] = x0
+        dv = self.predictor().dv
         for k in range(us.shape[0]):
-            self._integrate_into(xs[k], self.forward_pass(xs[k], us[k]), xs[k + 1])
+            self._integrate_into(xs[k], dv(xs[k], us[k]), xs[k + 1])
         return xs
 
     def _integrate_into(self, x, dv, out) -> None:
