@@ -53,6 +53,7 @@ from .condensing import Condenser, GenericPrepared
 from .ocp import OCP
 from .qp import QPSolver, QPStatus
 from .signals import low_pass, ocp_at, reference_window
+from .nominal import NominalSource
 from .steplog import DEFAULT_CAPACITY, StepLog
 from .terms import CostTerms, NodeRows
 
@@ -125,6 +126,14 @@ class SQPRTIController:
         The linearization point is then the prediction, not the measurement (the standard RTI initial-value
         embedding), so the plans differ slightly from ``"single"``. The first step, and any step after a
         failed or skipped preparation, runs single-phase.
+    reuse_every : int
+        Rollout reuse (:mod:`~gnnmpc_lite.nominal`; frozen sensitivities only): ``1`` (default) rolls the shifted
+        plan out at every step; ``R > 1`` shifts the last nominal by one stage instead (one model step, not ``N``)
+        for up to ``R - 1`` steps between fresh rollouts.
+    reuse_tol : float
+        The safeguard of rollout reuse: a fresh rollout whenever the state the nominal should start from deviates
+        from the reused nominal's first stage by more than ``reuse_tol`` metres in any node's position (default
+        ``1e-3``).
     history : int
         Steps whose status and timings are kept (:attr:`statuses`, :attr:`timings`), default
         :data:`~gnnmpc_lite.steplog.DEFAULT_CAPACITY`.
@@ -132,7 +141,8 @@ class SQPRTIController:
 
     def __init__(self, model, ocp: OCP, *, filter_time_constant=None, reference_shift: int = 0, rate_penalty=None,
                  solver=None, max_failures: int = 3, u_init=None, dt=None, constraint_fn=None, cost_fn=None,
-                 sensitivities: str = "full", condenser=None, history: int = DEFAULT_CAPACITY, rti: str = "single"):
+                 sensitivities: str = "full", condenser=None, history: int = DEFAULT_CAPACITY, rti: str = "single",
+                 reuse_every: int = 1, reuse_tol: float = 1e-3):
         if not isinstance(ocp, OCP):
             raise TypeError(f"`ocp` must be an OCP, got {type(ocp).__name__}")
         for name in ("rollout", "linearize"):
@@ -147,6 +157,10 @@ class SQPRTIController:
         if rti not in ("single", "split"):
             raise ValueError(f"`rti` must be 'single' or 'split', got {rti!r}")
         self.rti = rti
+        self.nominal_source = NominalSource(reuse_every, reuse_tol)
+        if self.nominal_source.every > 1 and sensitivities != "frozen":
+            raise ValueError(f"`reuse_every`={reuse_every} needs sensitivities='frozen' (full sensitivities run a "
+                             f"forward pass at every stage anyway), got sensitivities={sensitivities!r}")
         if int(getattr(model, "nu", ocp.nu)) != ocp.nu:
             raise ValueError(f"`model.nu`={model.nu} and `ocp.nu`={ocp.nu} must agree")
         self.reference_shift = as_int(reference_shift, "reference_shift", low=0)
@@ -196,6 +210,7 @@ class SQPRTIController:
         self.condenser = getattr(self, "_given_condenser", None)  # the default one is built at the next step
         self._prepared = None
         self._shape = (ocp.horizon, ocp.nu)
+        self.nominal_source.forget()
 
     # ------------------------------------------------------------------ state
     def reset(self) -> None:
@@ -210,11 +225,13 @@ class SQPRTIController:
         self.last_qp = self.last_result = self.last_lin = None
         self._last_parts = None
         self._prepared = None  # (step, prepared QP, u_hat, lin, x_ref, rows, cost) for the next feedback
+        self.nominal_source.forget()
         self._log.clear()
 
     def reset_nominal(self) -> None:
         """Drop the nominal: the next step starts from :math:`(x(t), 0)` again."""
         self.u_plan = None
+        self.nominal_source.forget()
 
     def set_reference(self, reference) -> None:
         """Track ``reference`` (``Reference`` or array ``(T, M, nx)``) from step 0; resets the step counter."""
@@ -296,8 +313,8 @@ class SQPRTIController:
                 raise NonFiniteError("the model's nominal rollout is not finite")
             return x_hat, u_hat, None
         if self.sensitivities == "frozen":  # a real rollout from the first step on, then one stage of Jacobians
-            u_hat = np.zeros(self._shape) if self.u_plan is None else self._shifted_plan()
-            x_hat = self.model.rollout(x0, u_hat)
+            u_shift = np.zeros(self._shape) if self.u_plan is None else self._shifted_plan()
+            x_hat, u_hat = self.nominal_source.nominal(self.model, x0, u_shift)
             t1 = time.perf_counter()
             lin = self.model.linearize_frozen(x_hat, u_hat)
         elif self.u_plan is not None and one_pass is not None:
@@ -423,6 +440,7 @@ class SQPRTIController:
         N, nu = self._shape
         self.failures += 1
         self.consecutive_failures += 1
+        self.nominal_source.forget()  # the next nominal is a fresh rollout
         if u_hat is not None and np.all(np.isfinite(u_hat)):
             plan = np.clip(u_hat, self._lo, self._hi)
         else:

@@ -1,0 +1,91 @@
+r"""The nominal trajectory of SQP-RTI: a fresh rollout of the shifted plan, or the last nominal shifted by a stage.
+
+Step 1 of Algorithm 1 rolls the model out along the shifted plan, :math:`\hat x_{k+1} = F(\hat x_k, \hat u_k)`
+from :math:`\hat x_0 = x(t)`: ``N`` sequential forward passes, the largest part of a frozen-sensitivity step at
+large ``M``. The linearization does not need :math:`\hat x_0 = x(t)`: any self-consistent trajectory serves,
+since the affine model :math:`x_{k+1} = A (x_k - \hat x_k) + B (u_k - \hat u_k) + \hat x_{k+1}` starts from the
+measured :math:`x(t)` and carries the deviation :math:`x(t) - \hat x_0` linearly (the offsets :math:`c_k` keep the
+nominal exactly). **Rollout reuse** takes the previous nominal shifted by one stage and computes only its new last
+stage,
+
+.. math::
+
+    \hat x'_k = \hat x_{k+1} \;(k < N), \qquad \hat u'_k = \hat u_{k+1} \;(k < N-1), \qquad
+    \hat u'_{N-1} = u^*_{N-1}, \qquad \hat x'_N = F(\hat x_N, \hat u'_{N-1}) ,
+
+one forward pass instead of ``N``. The linearization error grows with the deviation, so a **safeguard** rolls the
+shifted plan out afresh from :math:`x(t)` whenever the position deviation :math:`\max_i \lVert p^i(t) - \hat p^i_0
+\rVert_\infty` exceeds ``tol`` (metres), and at least every ``every`` steps (the stale stages are then at most
+``every - 1`` steps old). ``every = 1`` is today's fresh rollout at every step.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ._checks import as_int
+
+__all__ = ["NominalSource"]
+
+
+class NominalSource:
+    r"""Where the controller's nominal :math:`(\hat x, \hat u)` comes from (module docstring).
+
+    Parameters
+    ----------
+    every : int
+        A fresh rollout at least every ``every`` steps (``1``: every step, no reuse).
+    tol : float
+        Largest position deviation (m, max over nodes and axes) between the state the nominal should start from
+        and the reused nominal's first stage; beyond it, a fresh rollout.
+
+    Attributes
+    ----------
+    fresh, reused : int
+        How many nominals were fresh rollouts and how many were reused (since construction).
+    """
+
+    def __init__(self, every: int = 1, tol: float = 1e-3):
+        self.every = as_int(every, "reuse_every", low=1)
+        if isinstance(tol, bool) or not isinstance(tol, (int, float, np.floating)) or not np.isfinite(tol) \
+                or not tol >= 0:
+            raise ValueError(f"`reuse_tol` must be a finite number of metres >= 0, got {tol!r}")
+        self.tol = float(tol)
+        self.fresh = self.reused = 0
+        self.forget()
+
+    def forget(self) -> None:
+        """Drop the stored nominal: the next one is a fresh rollout."""
+        self._last, self._age = None, 0
+
+    @property
+    def last(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """The last nominal handed out, ``(x_hat (N+1, M, nx), u_hat (N, nu))``, or ``None``."""
+        return self._last
+
+    def deviation(self, x0) -> float:
+        """Position deviation (m) of ``x0 (M, nx)`` from the stage the next reuse would start from (inf without)."""
+        if self._last is None:
+            return np.inf
+        return float(np.max(np.abs(x0[:, :3] - self._last[0][1, :, :3])))
+
+    def nominal(self, model, x0, u_shift) -> tuple[np.ndarray, np.ndarray]:
+        r"""``(x_hat (N+1, M, nx), u_hat (N, nu))`` for the step starting at ``x0 (M, nx)`` whose shifted plan is
+        ``u_shift (N, nu)``: the last nominal shifted by one stage when allowed, else ``model.rollout(x0, u_shift)``."""
+        last = self._last
+        if last is not None and self._age + 1 < self.every and last[0].shape[1:] == x0.shape \
+                and self.deviation(x0) <= self.tol:
+            xs, us = last
+            u_hat = np.concatenate([us[1:], u_shift[-1:]], axis=0)
+            x_hat = np.empty_like(xs)
+            x_hat[:-1] = xs[1:]
+            x_hat[-1] = model.step(xs[-1], u_hat[-1])
+            self._age += 1
+            self.reused += 1
+        else:
+            u_hat = np.array(u_shift, dtype=float)
+            x_hat = model.rollout(x0, u_hat)
+            self._age = 0
+            self.fresh += 1
+        self._last = (x_hat, u_hat)
+        return x_hat, u_hat
