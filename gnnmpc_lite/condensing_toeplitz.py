@@ -44,10 +44,11 @@ about :math:`N n_u / 2` times more), one ``syrk`` of :math:`r \times N n_u` per 
 from __future__ import annotations
 
 import numpy as np
+import scipy.sparse as sp
 
 from .qpdata import CondensedQP
 
-__all__ = ["ToeplitzPlan", "ToeplitzPrepared", "toeplitz_prepare"]
+__all__ = ["ToeplitzPlan", "ToeplitzPrepared", "stage_matrix", "toeplitz_prepare"]
 
 #: Relative tolerance for "stage weights are proportional" (``Q_k = alpha Q_g``) when grouping stages.
 PROPORTIONAL_RTOL = 1e-13
@@ -76,8 +77,8 @@ class _Rows:
         """``F^T (K nu, r)``, C-contiguous, from the input responses ``P (N+1, M, nx, nu)``."""
         _, M, nx, nu = P.shape
         if self.diagonal:
-            Ft = P.reshape(-1, M * nx, nu).transpose(0, 2, 1)[:K, :, self.rows]  # fresh (K, nu, r)
-            Ft *= self.s
+            Ft = np.ascontiguousarray(P.reshape(-1, M * nx, nu).transpose(0, 2, 1)[:K, :, self.rows])  # (K, nu, r)
+            Ft *= self.s  # C-contiguous: the Gram and gradient products run ~1.4x faster than on the gathered view
             return Ft.reshape(K * nu, self.n_rows)
         Y = np.einsum("nab,knbc->kcna", self.S, P[:K, self.nodes])
         return Y.reshape(K * nu, self.n_rows)
@@ -130,8 +131,9 @@ class ToeplitzPlan:
         self.P = np.zeros((N + 1, M, nx, nu))
         self.w = np.zeros((N + 1, M, nx))
         self.stacked_P = np.empty((M, 1 + d, nx, nu))
-        self.stacked_w = np.empty((M, 1 + d, nx, 1))
         self.A_row = np.empty((M, nx, 1 + d, nx))
+        self.A_csr = None  # A as a sparse (M nx, M nx) matrix on A_row's values (built at the first use)
+        self.memo = None  # the last preparation's sensitivity part (_Memo), or None
 
 
 def toeplitz_prepare(condenser, plan, lin, x_ref, u_prev, node_rows, cost_terms) -> "ToeplitzPrepared":
@@ -165,6 +167,27 @@ def toeplitz_prepare(condenser, plan, lin, x_ref, u_prev, node_rows, cost_terms)
     N, M, nx, nu = condenser.shape
     n = N * nu
     layout = condenser.layout(node_rows, cost_terms)
+    H, g, offset0, C, lo, up = condenser.inputs.start(u_prev, layout.n_c)
+    memo = plan.memo
+    if memo is not None and node_rows is None and cost_terms is None and memo.holds(lin, layout):
+        H += memo.H
+        C[n:] = memo.C_rows
+        factors, cost_factors, row_terms = memo.factors, [], memo.row_terms
+    else:
+        H_u, factors, cost_factors, row_terms = _sensitivity_part(condenser, plan, lin, node_rows, cost_terms, C)
+        H += H_u
+        plan.memo = _Memo(lin, layout, H_u, C[n:].copy(), factors, row_terms) \
+            if node_rows is None and cost_terms is None else None
+    return ToeplitzPrepared(plan=plan, neighbours=condenser.neighbours, lin=lin, x_ref=x_ref, H=H, g=g,
+                            offset=offset0, C=C, l=lo, u=up, factors=factors, cost_terms=cost_terms,
+                            cost_factors=cost_factors, row_terms=row_terms, pattern=layout.pattern)
+
+
+def _sensitivity_part(condenser, plan, lin, node_rows, cost_terms, C):
+    """The part of the preparation that depends on ``A``, ``B`` (and the hooks' rows) only: the input responses,
+    the states' Hessian ``(N nu, N nu)`` (returned), the factors and the node rows of ``C`` (written into ``C``)."""
+    N, M, nx, nu = condenser.shape
+    n = N * nu
     input_responses(condenser.neighbours, plan, lin)
     P = plan.P
     Hr = np.zeros((n, n))  # Hessian in the block-reversed order j' = N-1-j
@@ -185,8 +208,7 @@ def toeplitz_prepare(condenser, plan, lin, x_ref, u_prev, node_rows, cost_terms)
             Ft = np.einsum("mrb,kmbc->kcmr", cost_terms.L[k], P[:k]).reshape(k * nu, -1)
             Hr[(N - k) * nu:, (N - k) * nu:] += Ft @ Ft.T
             cost_factors.append(Ft)
-    H, g, offset0, C, lo, up = condenser.inputs.start(u_prev, layout.n_c)
-    H += Hr.reshape(N, nu, N, nu)[::-1, :, ::-1, :].reshape(n, n)
+    H_u = Hr.reshape(N, nu, N, nu)[::-1, :, ::-1, :].reshape(n, n)
     row_terms = []  # (first row, stage, node, coef, rhs): the upper bounds need w_k
     row0 = n
     for k in range(N + 1):
@@ -197,10 +219,22 @@ def toeplitz_prepare(condenser, plan, lin, x_ref, u_prev, node_rows, cost_terms)
                 C[row0:row0 + r, :k * nu] = vals[:, ::-1].reshape(r, k * nu)
             row_terms.append((row0, k, node_r, coef, rhs))
             row0 += r
-    return ToeplitzPrepared(plan=plan, neighbours=condenser.neighbours, lin=lin, x_ref=x_ref, H=H, g=g,
-                            offset=offset0, C=C, l=lo, u=up, factors=factors, cost_terms=cost_terms,
-                            cost_factors=cost_factors, row_terms=row_terms, pattern=layout.pattern)
+    return H_u, factors, cost_factors, row_terms
 
+
+class _Memo:
+    r"""The sensitivity part of the last preparation without hook rows, kept while ``A`` and ``B`` stay equal
+    (by value) and the layout stays the same: rollout reuse with kept sensitivities
+    (:mod:`gnnmpc_lite.nominal`) then prepares only the offsets' terms."""
+
+    def __init__(self, lin, layout, H, C_rows, factors, row_terms):
+        self.A_self, self.A_edge, self.B = (np.array(a[0]) for a in (lin.A_self, lin.A_edge, lin.B))
+        self.layout, self.H, self.C_rows, self.factors, self.row_terms = layout, H, C_rows, factors, row_terms
+
+    def holds(self, lin, layout) -> bool:
+        """Whether this memo is the sensitivity part of ``lin`` on ``layout``."""
+        return layout is self.layout and np.array_equal(lin.A_self[0], self.A_self) \
+            and np.array_equal(lin.B[0], self.B) and np.array_equal(lin.A_edge[0], self.A_edge)
 
 class ToeplitzPrepared:
     """The prepared part of one Toeplitz QP (:func:`toeplitz_prepare`); :meth:`feedback` completes it for an
@@ -261,6 +295,7 @@ def input_responses(neighbours, plan, lin) -> None:
     d, table = neighbours.d, neighbours.table
     P[0] = lin.B[0]
     neighbours.block_rows(lin.A_self[0], lin.A_edge[0], A_row)  # node i's row [A^ii, A^ij_1, ...], 0 where padded
+    stage_matrix(neighbours, plan)
     A_r = A_row.reshape(M, nx, (1 + d) * nx)
     flat = stacked.reshape(M, (1 + d) * nx, nu)
     for m in range(N):
@@ -268,17 +303,29 @@ def input_responses(neighbours, plan, lin) -> None:
         np.matmul(A_r, flat, out=P[m + 1])
 
 
+def stage_matrix(neighbours, plan) -> sp.csr_matrix:
+    r""":math:`A` as a CSR matrix ``(M nx, M nx)`` holding ``plan.A_row``'s values (row ``(i, a)`` of node ``i``'s
+    block row, the columns of its stacked neighbours; padded slots are zeros on the node's own columns), refreshed
+    from ``plan.A_row`` on every call. One sparse product per stage is the free response's recursion: measured
+    0.65x the batched ``(M, nx, (1+d) nx)`` matrix-vector product at M = 1000."""
+    M, nx, s, _ = plan.A_row.shape
+    values = plan.A_row.reshape(-1)
+    if plan.A_csr is None:
+        cols = np.repeat((neighbours.table[:, None, :, None] * nx + np.arange(nx)), nx, axis=1)  # (M, nx, s, nx)
+        indptr = np.arange(0, M * nx * s * nx + 1, s * nx)
+        plan.A_csr = sp.csr_matrix((values.copy(), cols.reshape(-1), indptr), shape=(M * nx, M * nx))
+    else:
+        plan.A_csr.data[:] = values
+    return plan.A_csr
+
+
 def free_response(neighbours, plan, lin, x0) -> None:
-    r"""Fill ``plan.w[m]`` for ``m = 0..N``: :math:`w_{m+1} = A w_m + c_m`, :math:`w_0 = x_0` (uses ``plan.A_row``
+    r"""Fill ``plan.w[m]`` for ``m = 0..N``: :math:`w_{m+1} = A w_m + c_m`, :math:`w_0 = x_0` (uses ``plan.A_csr``
     from :func:`input_responses` of the same ``lin``)."""
-    w, stacked = plan.w, plan.stacked_w
-    N, M, nx = w.shape[0] - 1, w.shape[1], w.shape[2]
-    d, table = neighbours.d, neighbours.table
-    A_r = plan.A_row.reshape(M, nx, (1 + d) * nx)
-    flat = stacked.reshape(M, (1 + d) * nx, 1)
-    c = lin.c
+    w = plan.w
+    N = w.shape[0] - 1
+    flat, c = w.reshape(N + 1, -1), lin.c.reshape(N, -1)
+    A = plan.A_csr
     w[0] = x0
     for m in range(N):
-        np.take(w[m][:, :, None], table, axis=0, out=stacked, mode="clip")
-        np.matmul(A_r, flat, out=w[m + 1][:, :, None])
-        w[m + 1] += c[m]
+        np.add(A @ flat[m], c[m], out=flat[m + 1])

@@ -22,9 +22,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from .linear import LinearGraphDynamics
+from .linear import LinearGraphDynamics, stationary_products
 
-__all__ = ["frozen_blocks", "jacobian_blocks", "stationary_products"]
+__all__ = ["frozen_blocks", "jacobian_blocks"]
 
 NX = 6
 BLOCK_NODES = 1024  # node-stages per block of the reverse passes (cache-sized temporaries)
@@ -62,26 +62,6 @@ def frozen_blocks(model, xs, us) -> LinearGraphDynamics:
     A_self, A_edge, B = one.A_self[0], one.A_edge[0], one.B[0]
     pred = stationary_products(A_self, A_edge, B, model.graph, xs[:-1], us)
     return LinearGraphDynamics.stationary(A_self, A_edge, B, xs[1:] - pred, model.graph)
-
-
-def stationary_products(A_self, A_edge, B, graph, xs, us) -> np.ndarray:
-    r""":math:`A^{ii} x^i_k + \sum_j A^{ij} x^j_k + B^i u_k` of every stage and node for time-invariant blocks
-    ``A_self (M, 6, 6)``, ``A_edge (E, 6, 6)``, ``B (M, 6, nu)``, ``xs (K, M, 6)``, ``us (K, nu)`` -> ``(K, M, 6)``.
-
-    Node-major: each node's row of blocks :math:`[A^{ii}, A^{ij_1}, \dots]` (padded to the maximal in-degree
-    with zeros) times its stacked ``(6 (1 + d), K)`` states, one batched product for all stages; measured 10x
-    faster than the stage-major ``einsum`` at M = 1000.
-    """
-    K, M = xs.shape[:2]
-    Xn = np.ascontiguousarray(xs.transpose(1, 2, 0))  # (M, 6, K)
-    pred = np.matmul(A_self, Xn)
-    pred += (B.reshape(M * NX, -1) @ us.T).reshape(M, NX, K)
-    if graph.n_edge:
-        nbr, edge, mask = graph.neighbour_table()
-        d = nbr.shape[1]
-        rows = (A_edge[edge] * mask[..., None, None]).transpose(0, 2, 1, 3).reshape(M, NX, d * NX)
-        pred += np.matmul(rows, Xn[nbr].reshape(M, d * NX, K))
-    return pred.transpose(2, 0, 1)
 
 
 def _block(model, xs, us, acts, x_next):

@@ -130,6 +130,9 @@ class SQPRTIController:
         Rollout reuse (:mod:`~gnnmpc_lite.nominal`; frozen sensitivities only): ``1`` (default) rolls the shifted
         plan out at every step; ``R > 1`` shifts the last nominal by one stage instead (one model step, not ``N``)
         for up to ``R - 1`` steps between fresh rollouts.
+    reuse_sensitivities : bool
+        With rollout reuse, also keep the frozen :math:`A, B` of the last fresh nominal for the reused ones (only
+        the offsets are formed again; the Toeplitz preparation then keeps its Hessian and rows). Default False.
     reuse_tol : float
         The safeguard of rollout reuse: a fresh rollout whenever the state the nominal should start from deviates
         from the reused nominal's first stage by more than ``reuse_tol`` metres in any node's position (default
@@ -142,7 +145,7 @@ class SQPRTIController:
     def __init__(self, model, ocp: OCP, *, filter_time_constant=None, reference_shift: int = 0, rate_penalty=None,
                  solver=None, max_failures: int = 3, u_init=None, dt=None, constraint_fn=None, cost_fn=None,
                  sensitivities: str = "full", condenser=None, history: int = DEFAULT_CAPACITY, rti: str = "single",
-                 reuse_every: int = 1, reuse_tol: float = 1e-3):
+                 reuse_every: int = 1, reuse_tol: float = 1e-3, reuse_sensitivities: bool = False):
         if not isinstance(ocp, OCP):
             raise TypeError(f"`ocp` must be an OCP, got {type(ocp).__name__}")
         for name in ("rollout", "linearize"):
@@ -158,6 +161,10 @@ class SQPRTIController:
             raise ValueError(f"`rti` must be 'single' or 'split', got {rti!r}")
         self.rti = rti
         self.nominal_source = NominalSource(reuse_every, reuse_tol)
+        if not isinstance(reuse_sensitivities, (bool, np.bool_)):
+            raise TypeError(f"`reuse_sensitivities` must be a bool, got {type(reuse_sensitivities).__name__}")
+        self.reuse_sensitivities = bool(reuse_sensitivities)
+        self._frozen_lin = None  # the last frozen linearization (kept sensitivities for reused nominals)
         if self.nominal_source.every > 1 and sensitivities != "frozen":
             raise ValueError(f"`reuse_every`={reuse_every} needs sensitivities='frozen' (full sensitivities run a "
                              f"forward pass at every stage anyway), got sensitivities={sensitivities!r}")
@@ -316,7 +323,11 @@ class SQPRTIController:
             u_shift = np.zeros(self._shape) if self.u_plan is None else self._shifted_plan()
             x_hat, u_hat = self.nominal_source.nominal(self.model, x0, u_shift)
             t1 = time.perf_counter()
-            lin = self.model.linearize_frozen(x_hat, u_hat)
+            if self.reuse_sensitivities and self.nominal_source.was_reused and self._frozen_lin is not None:
+                lin = self._frozen_lin.with_nominal(x_hat, u_hat)
+            else:
+                lin = self.model.linearize_frozen(x_hat, u_hat)
+            self._frozen_lin = lin
         elif self.u_plan is not None and one_pass is not None:
             u_hat = self._shifted_plan()
             x_hat, lin = one_pass(x0, u_hat)

@@ -17,6 +17,12 @@ one forward pass instead of ``N``. The linearization error grows with the deviat
 shifted plan out afresh from :math:`x(t)` whenever the position deviation :math:`\max_i \lVert p^i(t) - \hat p^i_0
 \rVert_\infty` exceeds ``tol`` (metres), and at least every ``every`` steps (the stale stages are then at most
 ``every - 1`` steps old). ``every = 1`` is today's fresh rollout at every step.
+
+With frozen sensitivities the controller can also keep :math:`A, B` of the last fresh nominal for the reused
+ones (``reuse_sensitivities``): only the offsets :math:`c_k = \hat x_{k+1} - A \hat x_k - B \hat u_k` are
+formed again (:meth:`~gnnmpc_lite.linear.LinearGraphDynamics.with_nominal`), and the Toeplitz preparation, seeing
+equal :math:`A, B`, keeps its input responses, Hessian and constraint rows (they depend on nothing else). The
+sensitivities are then those of a state at most ``every - 1`` steps old, the same age as the reused stages.
 """
 
 from __future__ import annotations
@@ -43,6 +49,8 @@ class NominalSource:
     ----------
     fresh, reused : int
         How many nominals were fresh rollouts and how many were reused (since construction).
+    was_reused : bool
+        Whether the last nominal was a reused one.
     """
 
     def __init__(self, every: int = 1, tol: float = 1e-3):
@@ -52,6 +60,7 @@ class NominalSource:
             raise ValueError(f"`reuse_tol` must be a finite number of metres >= 0, got {tol!r}")
         self.tol = float(tol)
         self.fresh = self.reused = 0
+        self.was_reused = False  # whether the last nominal handed out was a reused one
         self.forget()
 
     def forget(self) -> None:
@@ -82,10 +91,12 @@ class NominalSource:
             x_hat[-1] = model.step(xs[-1], u_hat[-1])
             self._age += 1
             self.reused += 1
+            self.was_reused = True
         else:
             u_hat = np.array(u_shift, dtype=float)
             x_hat = model.rollout(x0, u_hat)
             self._age = 0
             self.fresh += 1
+            self.was_reused = False
         self._last = (x_hat, u_hat)
         return x_hat, u_hat

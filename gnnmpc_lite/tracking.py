@@ -302,7 +302,7 @@ def trunk_controller(model, plant, reference, **overrides) -> SQPRTIController:
     r"""The SQP-RTI controller for the trunk with :data:`TRUNK_TUNING` (keyword ``overrides`` replace entries,
     ``solver=`` a :class:`~gnnmpc_lite.qp.QPSolver`, ``constraint_fn=`` per-step node rows such as
     :func:`~gnnmpc_lite.obstacles.obstacle_rows`, ``cost_fn=`` per-step cost terms, ``rti=`` and
-    ``sensitivities=``, ``reuse_every=`` and ``reuse_tol=`` as in :class:`~gnnmpc_lite.mpc.SQPRTIController`).
+    ``sensitivities=``, ``reuse_every=``, ``reuse_tol=`` and ``reuse_sensitivities=`` as in :class:`~gnnmpc_lite.mpc.SQPRTIController`).
 
     The OCP is :func:`~gnnmpc_lite.ocp.tracking_ocp`: position weight ``q_pos`` (1/m^2) on the reference's
     tracked nodes, input weight ``r`` and rate penalty ``rate`` (per mm^2 of input and input change). The rate
@@ -319,7 +319,8 @@ def trunk_controller(model, plant, reference, **overrides) -> SQPRTIController:
         For the node weight pattern.
     """
     tune = dict(TRUNK_TUNING)
-    passed = {"solver", "constraint_fn", "cost_fn", "rti", "sensitivities", "reuse_every", "reuse_tol"}
+    passed = {"solver", "constraint_fn", "cost_fn", "rti", "sensitivities", "reuse_every", "reuse_tol",
+              "reuse_sensitivities"}
     unknown = set(overrides) - set(tune) - passed
     if unknown:
         raise TypeError(f"trunk_controller() got unexpected keyword argument(s): {', '.join(sorted(unknown))}")
@@ -341,7 +342,8 @@ def trunk_controller(model, plant, reference, **overrides) -> SQPRTIController:
                             float(rate) * unit * np.ones(plant.nu), solver=solver, dt=plant.dt,
                             constraint_fn=tune.get("constraint_fn"), cost_fn=tune.get("cost_fn"),
                             rti=tune.get("rti", "single"), sensitivities=tune.get("sensitivities", "full"),
-                            reuse_every=tune.get("reuse_every", 1), reuse_tol=tune.get("reuse_tol", 1e-3))
+                            reuse_every=tune.get("reuse_every", 1), reuse_tol=tune.get("reuse_tol", 1e-3),
+                            reuse_sensitivities=tune.get("reuse_sensitivities", False))
 
 
 def make_reference(shape: str, radius_mm: float, period: float, seconds: float, rest_pose, dt: float,

@@ -73,21 +73,25 @@ def test_bad_reuse_options_are_refused_by_name(kwargs, match):
         SQPRTIController(model, ocp, **kwargs)
 
 
+@pytest.mark.parametrize("keep", [False, True], ids=["new sensitivities", "kept sensitivities"])
 @pytest.mark.parametrize("rti", ["single", "split"])
-def test_a_reused_step_solves_the_oracle_qp_of_its_linearization(rti):
+def test_a_reused_step_solves_the_oracle_qp_of_its_linearization(rti, keep):
     """On a mismatched plant, reused steps' QPs equal ``condense(last_lin, last_ocp, x)``, and the frozen
     linearization of the reused nominal reproduces that nominal at its inputs (the offsets keep it exactly)."""
     model, plant = _model(), _model(seed=7)
     ocp = tracking_ocp(6, 4, 2, q_pos=50.0, q_vel=0.5, r=0.1, u_min=-np.ones(2), u_max=np.ones(2))
     ref = np.tile(0.02 * np.random.default_rng(1).standard_normal((1, 4, 6)), (60, 1, 1))
     ctrl = SQPRTIController(model, ocp, solver=QPSolver(TIGHT), sensitivities="frozen", rti=rti, reuse_every=5,
-                            reuse_tol=1.0)
+                            reuse_tol=1.0, reuse_sensitivities=keep)
     ctrl.set_reference(ref)
     x = 0.01 * np.random.default_rng(2).standard_normal((4, 6))
-    checked = 0
+    checked, A_prev = 0, None
     for step in range(8):
         reused_before = ctrl.nominal_source.reused
         ctrl.step(x)
+        if rti == "single" and ctrl.nominal_source.was_reused:  # kept: the very A of the last step; else new
+            assert np.array_equal(ctrl.last_lin.A_self[0], A_prev) == keep
+        A_prev = np.array(ctrl.last_lin.A_self[0])
         if step >= 2 and (ctrl.nominal_source.reused > reused_before or rti == "split"):
             assert_qp_close(ctrl.last_qp, condense(ctrl.last_lin, ctrl.last_ocp, x), rtol=1e-9)
             xs, us = ctrl.nominal_source.last if rti == "single" else (None, None)
@@ -102,8 +106,9 @@ def test_a_reused_step_solves_the_oracle_qp_of_its_linearization(rti):
 
 
 def test_reuse_keeps_the_trunk_tracking_error():
-    """The 40 mm circle on the MuJoCo trunk with the shipped model, 1.5 s: reuse every 20 steps (19 of 20 nominals
-    one model step instead of 20) keeps the mean error within 5 % of a fresh rollout at every step."""
+    """The 40 mm circle on the MuJoCo trunk with the shipped model, 1.5 s: reuse every 20 steps with kept
+    sensitivities (19 of 20 nominals one model step instead of 20, and no Jacobian) keeps the mean error within
+    5 % of a fresh rollout and linearization at every step."""
     pytest.importorskip("mujoco")
     from gnnmpc_lite.io import load_model
     from gnnmpc_lite.data import DEFAULT_MODEL
@@ -114,7 +119,8 @@ def test_reuse_keeps_the_trunk_tracking_error():
     for every in (1, 20):
         plant = TrunkSim()
         ref = make_reference("circle", 40.0, 10.0, 2.5, plant.rest_state(), plant.dt)
-        ctrl = trunk_controller(model, plant, ref, sensitivities="frozen", reuse_every=every)
+        ctrl = trunk_controller(model, plant, ref, sensitivities="frozen", reuse_every=every,
+                                reuse_sensitivities=every > 1)
         errors[every] = run_tracking(plant, ctrl, ref, 1.5, settle_seconds=0.5, plan_every=0).summary()["mean_error_mm"]
         if every > 1:
             assert ctrl.nominal_source.reused > 0.8 * (ctrl.nominal_source.reused + ctrl.nominal_source.fresh)

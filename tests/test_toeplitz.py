@@ -184,3 +184,37 @@ def test_time_invariant_form_refuses_bad_input():
     B_nan[0, 0, 0] = np.nan
     with pytest.raises(ValueError, match="`B` must be finite"):
         LinearGraphDynamics.stationary(A, Ae, B_nan, c, g)
+
+
+@pytest.mark.parametrize("graph_name", ["chain 6", "irregular"])
+def test_kept_sensitivities_give_the_fresh_qp(graph_name):
+    """A preparation whose A and B equal the last one's (new offsets, new x_ref, new u_prev) keeps the sensitivity
+    part and still gives the QP of a fresh condenser and of the dense oracle; new A or hook rows recompute it."""
+    graph = GRAPHS[graph_name]
+    M, N, nu = graph.n_node, 5, 2
+    ocp = make_ocp(M, N, nu, 0, "diagonal, two groups").replace(rate=None)  # the dense oracle has no rate penalty
+    lin = stationary_lin(graph, N, nu, 1)
+    rng = np.random.default_rng(2)
+    cond = Condenser(graph, ocp)
+    cond.update(lin, ocp.x_ref, rng.standard_normal((M, NX)), np.zeros(nu))
+    memo = cond.toeplitz.memo
+    assert memo is not None
+    lin2 = LinearGraphDynamics.stationary(lin.A_self[0].copy(), lin.A_edge[0].copy(), lin.B[0].copy(),
+                                          rng.standard_normal((N, M, NX)), graph)  # equal values, new arrays
+    x_ref, x0, u_prev = ocp.x_ref + 0.1 * rng.standard_normal(ocp.x_ref.shape), rng.standard_normal((M, NX)), \
+        rng.standard_normal(nu)
+    kept = cond.update(lin2, x_ref, x0, u_prev)
+    assert cond.toeplitz.memo is memo  # the sensitivity part was kept
+    fresh = Condenser(graph, ocp).update(lin2, x_ref, x0, u_prev)
+    assert_qp_close(kept, fresh, rtol=1e-13)
+    assert_qp_close(kept, dense_condense(lin2, ocp.replace(x_ref=x_ref, u_prev=u_prev), x0))
+    A3 = lin.A_self[0].copy()
+    A3[0, 0, 0] += 1e-3
+    lin3 = LinearGraphDynamics.stationary(A3, lin.A_edge[0], lin.B[0], lin2.c, graph)
+    changed = cond.update(lin3, x_ref, x0, u_prev)
+    assert cond.toeplitz.memo is not memo
+    assert_qp_close(changed, Condenser(graph, ocp).update(lin3, x_ref, x0, u_prev), rtol=1e-13)
+    rows = NodeRows(node=np.zeros((N, 1), int), coef=np.ones((N, 1, NX)), rhs=np.ones((N, 1)))
+    with_rows = cond.update(lin3, x_ref, x0, u_prev, node_rows=rows)
+    assert cond.toeplitz.memo is None  # hook rows change every step: nothing kept
+    assert_qp_close(with_rows, Condenser(graph, ocp).update(lin3, x_ref, x0, u_prev, node_rows=rows), rtol=1e-13)
