@@ -1,28 +1,32 @@
 """The control period at M = 1000 nodes on one core: each lever of the fast step measured side by side in one run.
 
-The problem is the scalability one (chain of ``M`` nodes, N = 20, nu = 6, 100 Hz, the end effector tracks a
-20 mm circle, light velocity weights on every node, a box on the end effector) with frozen sensitivities and the
-Toeplitz condenser. The model is the shipped GNN moved onto ``chain(M)`` (its architecture; its arithmetic per
-node is what counts here) or ``--model``, and the plant is that model itself. The shipped trunk model is not
-stable on a 1000-node chain (it was trained on 4 nodes), so phi's last layer is scaled by 1e-3 in every
-network here: the loop stays finite and every QP is solved, and the work per step (the same products of the
-same shapes) is what is timed. The closed-loop *error* of each lever is measured separately on the 4-node
-trunk (``--trunk``). The configurations, each adding one lever to the previous:
+The problem is the scalability one on the local trunk family (:mod:`gnnmpc_lite.sim.local_family`, the MuJoCo
+plant at every M, the shipped family model ``data/local_trunk_gnn.npz`` moved onto the member, an EE circle
+scaled to the member, light velocity weights on every node, an EE box; N = 20, nu = 6, 100 Hz) with frozen
+sensitivities and the Toeplitz condenser. The configurations, each adding one lever to the previous:
 
-* ``base``   — today's frozen step: one phase after the measurement, OSQP;
-* ``split``  — RTI's preparation / feedback phases (``rti="split"``): the rollout, the linearization and the
+* ``base``    - frozen step in one phase after the measurement, OSQP, float64 forward passes, a fresh rollout;
+* ``split``   - RTI's preparation / feedback phases (``rti="split"``): the rollout, the linearization and the
   input part of the condensing move after the input is sent; the feedback is the free response and the QP;
-* ``daqp``   — the same with the DAQP backend (dual active set, warm-started with the last active set);
-* ``small``  — the same with the network sized for the family (psi 1x32, messages 16, phi 2x64: the shipped
-  family model's size, 6.5x fewer flops per node than the trunk's), timing only.
+* ``daqp``    - the same with the DAQP backend (dual active set, warm-started with the last active set);
+* ``float32`` - the prediction's forward passes in single precision (``GNNDynamics.forward_dtype``);
+* ``reuse``   - rollout reuse (``reuse_every=20``, ``reuse_tol=1e-3`` m): the last nominal shifted by one stage
+  plus one model step, a fresh rollout on deviation or every 20 steps (:mod:`gnnmpc_lite.nominal`);
+* ``keep``    - the reused nominals also keep the last fresh frozen sensitivities (``reuse_sensitivities``): no
+  Jacobian, and the Toeplitz preparation keeps its input responses, Hessian and rows.
 
 Rounds alternate the configurations (rotating their order) so load changes hit all of them; thread CPU time is
 the figure (wall time beside it). Reported: median and p95 of the whole period's CPU (feedback + preparation) and of
-the feedback phase alone, each lever's ratio to the previous configuration and to ``base``, and the budget: the
-time of 1 GFLOP at this run's single-thread dgemm rate (measured before and after). Target (issue "1000 nodes at
-100 Hz"): period <= budget, feedback <= budget / 5.
+the feedback phase alone, each lever's ratio to the previous configuration and to ``base``, the EE error of the
+timed steps as a fraction of the radius, and the budget: the time of 1 GFLOP at this run's single-thread dgemm rate
+(the slower of before and after). Target (issue "1000 nodes at 100 Hz"): period <= budget, feedback <= budget / 5.
 
-Run ``python -m benchmarks.rti`` (``--quick``: M = 300, fewer steps; ``--json PATH``, ``--plot PATH``).
+``--errors M``: each configuration's closed-loop error on the M-disc member over ``--error-steps`` steps (the
+levers are kept only where the error stays within 5 % of ``base``); ``--trunk``: the same on the 4-node trunk's
+40 mm circle; ``--full-sizes``: the full-sensitivity step (split, DAQP, float32) at several M, for the largest M
+within the budget.
+
+Run ``python -m benchmarks.rti`` (``--quick``: M = 100, fewer steps; ``--json PATH``, ``--plot PATH``).
 """
 
 from __future__ import annotations
@@ -37,103 +41,109 @@ import numpy as np
 
 from benchmarks._timing import dgemm_gflops
 
-CONFIGS = ("base", "split", "daqp", "small")
-SMALL = dict(psi_hidden=(32,), msg_dim=16, phi_hidden=(64, 64))
+CONFIGS = ("base", "split", "daqp", "float32", "reuse", "keep")
+REUSE_EVERY, REUSE_TOL = 20, 1e-3
 
 
-class ModelPlant:
-    """The model as the plant: ``dt, nu, u_min, u_max, reset, step`` (what the controller's timing needs)."""
-
-    def __init__(self, model, rest, bound: float = 8.0):
-        self.model, self.rest, self.dt, self.nu = model, rest, model.dt, model.nu
-        self.u_min, self.u_max = -bound * np.ones(model.nu), bound * np.ones(model.nu)
-        self.x = rest.copy()
-
-    def reset(self, seed=None):
-        self.x = self.rest.copy()
-        return self.x.copy()
-
-    def step(self, u):
-        self.x = self.model.step(self.x, np.clip(u, self.u_min, self.u_max))
-        return self.x.copy()
+def controller_options(config: str) -> dict:
+    """The controller options and the forward dtype of one configuration (module docstring)."""
+    level = CONFIGS.index(config)
+    return dict(rti="split" if level >= 1 else "single", backend="daqp" if level >= 2 else "osqp",
+                dtype="float32" if level >= 3 else "float64", reuse_every=REUSE_EVERY if level >= 4 else 1,
+                reuse_sensitivities=level >= 5)
 
 
-def models(M: int, model_path=None) -> dict:
-    """The shipped (or given) GNN on ``chain(M)`` and the small replica, each with its straight rest pose."""
-    from gnnmpc_lite.data import DEFAULT_MODEL
-    from gnnmpc_lite.gnn import GNNConfig, GNNDynamics
-    from gnnmpc_lite.graph import chain
-    from gnnmpc_lite.io import load_model
-
-    m = load_model(DEFAULT_MODEL if model_path is None else model_path)
-    big = GNNDynamics(chain(M), m.nu, m.dt, m.psi, m.phi.copy(), m.norm, m.config)
-    small = GNNDynamics.init(chain(M), m.nu, m.dt, GNNConfig(**SMALL), seed=0)
-    for net in (big, small):  # damp phi's last layer: a stable loop on any chain, the same arithmetic per step
-        net.phi.weights[-1] *= 1e-3
-        net.phi.biases[-1] *= 1e-3
-        net.params_changed()
-    return {"big": big, "small": small}
-
-
-def controller(model, plant, ref, config: str):
-    """The frozen-sensitivity controller of one configuration (module docstring)."""
+def family_controller(M: int, config: str, steps: int, model_path=None, sensitivities: str = "frozen"):
+    """``(plant, controller, reference, radius)`` of one configuration on the ``M``-disc MuJoCo member."""
+    from benchmarks.scalability import make_controller, member_radius, transferred_model
     from gnnmpc_lite.mpc import SQPRTIController
-    from gnnmpc_lite.ocp import NodeConstraint
     from gnnmpc_lite.qp import QPSettings, QPSolver
-    from gnnmpc_lite.tracking import trunk_controller
+    from gnnmpc_lite.references import circle
+    from gnnmpc_lite.sim.local_family import local_trunk
 
-    base = trunk_controller(model, plant, ref)
-    ocp = base.ocp
-    M = ocp.n_node
-    Q = np.array(ocp.Q)
-    Q[:, :, 3:, 3:] += (10.0 / M) * np.eye(3)
-    ee, half = plant.rest[-1, :3], np.array([0.035, 0.035, 0.05])
-    box = NodeConstraint(M - 1, np.hstack([np.vstack([np.eye(3), -np.eye(3)]), np.zeros((6, 3))]),
-                         np.concatenate([ee + half, -(ee - half)]))
-    ocp = ocp.replace(Q=Q, state_constraints=(box,))
-    backend = "osqp" if config in ("base", "split") else "daqp"
-    return SQPRTIController(model, ocp, reference_shift=base.reference_shift, dt=plant.dt, sensitivities="frozen",
-                            solver=QPSolver(QPSettings(check_termination=10), backend=backend),
-                            rti="single" if config == "base" else "split")
+    opt = controller_options(config)
+    model = transferred_model(M, model_path).with_forward_dtype(opt["dtype"])
+    plant = local_trunk(M)
+    radius = member_radius(M)
+    ref = circle(radius, 4.0, rest_pose=plant.rest_state(), seconds=(steps + 10) * plant.dt, dt=plant.dt,
+                 base=np.zeros(3))
+    base = make_controller(model, plant, ref, sensitivities, radius)
+    ctrl = SQPRTIController(model, base.ocp, filter_time_constant=base.filter_time_constant,
+                            reference_shift=base.reference_shift, dt=plant.dt, sensitivities=sensitivities,
+                            solver=QPSolver(QPSettings(check_termination=10), backend=opt["backend"]),
+                            rti=opt["rti"], reuse_every=opt["reuse_every"], reuse_tol=REUSE_TOL,
+                            reuse_sensitivities=opt["reuse_sensitivities"])
+    ctrl.set_reference(ref)
+    return plant, ctrl, ref, radius
+
+
+def ee_error(plant, ref, step: int, x) -> float:
+    """End-effector distance (m) of the state ``x`` after control step ``step`` from the reference there."""
+    return float(np.linalg.norm(x[-1, :3] - ref.x[min(step + 1, ref.x.shape[0] - 1), -1, :3]))
 
 
 def run(M: int = 1000, rounds: int = 3, steps: int = 30, settle: int = 10, model_path=None, progress=print) -> dict:
     """Per configuration the pooled per-step timings (ms) of ``rounds`` rounds of ``steps`` timed steps."""
-    from gnnmpc_lite.references import circle
-
-    nets = models(M, model_path)
-    link = 0.32 / 30
-    rest = np.zeros((M, 6))
-    rest[:, 2] = -np.arange(1, M + 1) * link
     loops = {}
     for config in CONFIGS:
-        model = nets["small" if config == "small" else "big"]
-        plant = ModelPlant(model, rest)
-        ref = circle(0.02, 4.0, rest_pose=rest, seconds=(rounds * (steps + settle) + 10) * plant.dt, dt=plant.dt,
-                     base=np.zeros(3))
-        ctrl = controller(model, plant, ref, config)
-        ctrl.set_reference(ref)
-        loops[config] = [plant, ctrl, plant.reset()]
+        plant, ctrl, ref, radius = family_controller(M, config, rounds * (steps + settle), model_path)
+        loops[config] = [plant, ctrl, plant.reset(), ref, radius]
     keys = ("cpu", "total", "feedback_cpu", "feedback", "shift", "linearize", "condense", "solve")
-    pooled = {c: {k: [] for k in keys} | {"failures": 0} for c in CONFIGS}
+    pooled = {c: {k: [] for k in keys} | {"failures": 0, "ee_frac": []} for c in CONFIGS}
     for rnd in range(rounds):
         order = CONFIGS[rnd % len(CONFIGS):] + CONFIGS[:rnd % len(CONFIGS)]
         for config in order:
-            plant, ctrl, x = loops[config]
+            plant, ctrl, x, ref, radius = loops[config]
             t0 = time.perf_counter()
             for i in range(settle + steps):
                 u = ctrl.step(x)
                 x = plant.step(u)
+                if i >= settle:
+                    pooled[config]["ee_frac"].append(ee_error(plant, ref, ctrl.n - 1, x) / radius)
             loops[config][2] = x
             t = ctrl.timings
             for k in keys:
                 pooled[config][k] += list(1e3 * t[k][-steps:])
             pooled[config]["failures"] = int(ctrl.failures)
             if progress:
-                progress(f"round {rnd + 1}/{rounds} {config:>6}: period {np.median(1e3 * t['cpu'][-steps:]):.2f} ms "
+                progress(f"round {rnd + 1}/{rounds} {config:>7}: period {np.median(1e3 * t['cpu'][-steps:]):.2f} ms "
                          f"CPU, feedback {np.median(1e3 * t['feedback_cpu'][-steps:]):.2f} ms "
                          f"[{time.perf_counter() - t0:.0f} s]")
     return pooled
+
+
+def closed_loop_errors(M: int, steps: int, settle: int = 50, model_path=None, progress=print) -> list[dict]:
+    """Each configuration's closed loop on the ``M``-disc member: mean EE error as a fraction of the radius."""
+    from gnnmpc_lite.tracking import run_tracking
+
+    rows = []
+    for config in CONFIGS:
+        plant, ctrl, ref, radius = family_controller(M, config, steps + settle, model_path)
+        res = run_tracking(plant, ctrl, ref, steps * plant.dt, settle_seconds=settle * plant.dt, plan_every=0)
+        sm = res.summary()
+        rows.append(dict(config=config, M=M, mean_frac=sm["mean_error_mm"] / (1e3 * radius),
+                         mean_mm=sm["mean_error_mm"], max_mm=sm["max_error_mm"], failures=sm["qp_failures"],
+                         cpu_ms=float(np.median(1e3 * res.timings["cpu"][-steps:]))))
+        if progress:
+            r = rows[-1]
+            progress(f"M = {M} {config}: mean {100 * r['mean_frac']:.2f} % of the radius, {r['failures']} QP failures")
+    return rows
+
+
+def full_sizes(sizes, steps: int = 30, settle: int = 10, model_path=None, progress=print) -> list[dict]:
+    """The full-sensitivity step (split, DAQP, float32) on the members ``sizes``: period and feedback CPU."""
+    rows = []
+    for M in sizes:
+        plant, ctrl, ref, radius = family_controller(M, "float32", steps + settle, model_path, sensitivities="full")
+        x = plant.reset()
+        for _ in range(settle + steps):
+            x = plant.step(ctrl.step(x))
+        t = ctrl.timings
+        rows.append(dict(M=M, cpu_ms=float(np.median(1e3 * t["cpu"][-steps:])),
+                         feedback_cpu_ms=float(np.median(1e3 * t["feedback_cpu"][-steps:])), failures=ctrl.failures))
+        if progress:
+            progress(f"full sensitivities, M = {M}: period {rows[-1]['cpu_ms']:.2f} ms CPU")
+    return rows
 
 
 def summarize(pooled: dict, gflops: tuple) -> dict:
@@ -142,8 +152,9 @@ def summarize(pooled: dict, gflops: tuple) -> dict:
     out = {"dgemm_gflops": list(gflops), "budget_ms": budget, "configs": {}}
     prev = None
     for config in CONFIGS:
-        p = {k: np.asarray(v) for k, v in pooled[config].items() if k != "failures"}
+        p = {k: np.asarray(v) for k, v in pooled[config].items() if k not in ("failures", "ee_frac")}
         row = {f"{k}_ms": float(np.median(v)) for k, v in p.items()}
+        row["ee_mean_frac"] = float(np.mean(pooled[config]["ee_frac"]))
         row.update(cpu_p95_ms=float(np.percentile(p["cpu"], 95)),
                    feedback_cpu_p95_ms=float(np.percentile(p["feedback_cpu"], 95)),
                    failures=pooled[config]["failures"])
@@ -161,12 +172,12 @@ def print_summary(s: dict, M: int) -> None:
           f"GFLOP/s (before / after): budget 1 GFLOP = {s['budget_ms']:.1f} ms, feedback budget "
           f"{s['budget_ms'] / 5:.1f} ms")
     print(f"{'config':>7} {'period CPU':>11} {'p95':>7} {'feedback CPU':>13} {'p95':>7} {'x prev':>7} {'x base':>7} "
-          f"{'rollout':>8} {'lin':>6} {'cond':>6} {'QP':>6} {'fail':>5}")
+          f"{'rollout':>8} {'lin':>6} {'cond':>6} {'QP':>6} {'EE err':>7} {'fail':>5}")
     for c, r in s["configs"].items():
         print(f"{c:>7} {r['cpu_ms']:>9.2f}ms {r['cpu_p95_ms']:>7.2f} {r['feedback_cpu_ms']:>11.2f}ms "
               f"{r['feedback_cpu_p95_ms']:>7.2f} {r['ratio_to_previous']:>7.2f} {r['ratio_to_base']:>7.2f} "
               f"{r['shift_ms']:>8.2f} {r['linearize_ms']:>6.2f} {r['condense_ms']:>6.2f} {r['solve_ms']:>6.2f} "
-              f"{r['failures']:>5d}")
+              f"{100 * r['ee_mean_frac']:>6.2f}% {r['failures']:>5d}")
     best = s["configs"][CONFIGS[-1]]
     print(f"target period <= {s['budget_ms']:.1f} ms: {'met' if best['period_met'] else 'MISSED'} "
           f"({best['cpu_ms']:.2f} ms); feedback <= {s['budget_ms'] / 5:.1f} ms: "
@@ -187,18 +198,22 @@ def plot(s: dict, path: Path) -> None:
     ax.axhline(s["budget_ms"] / 5, color="0.5", ls=":", lw=1, label="feedback budget (1/5)")
     ax.set_xticks(x, names)
     ax.set_ylabel("ms per control step")
-    ax.set_title("M = 1000 nodes, frozen RTI, one core: each lever added")
+    ax.set_title(f"M = {s.get('M', 1000)} nodes, frozen RTI, one core: each lever added")
     ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
 
 
-TRUNK_CASES = (("full, single, OSQP (today)", "full", "single", "osqp"),
-               ("full, split, OSQP", "full", "split", "osqp"),
-               ("full, split, DAQP", "full", "split", "daqp"),
-               ("frozen, single, OSQP", "frozen", "single", "osqp"),
-               ("frozen, split, DAQP", "frozen", "split", "daqp"))
+TRUNK_CASES = (  # name, sensitivities, rti, backend, forward dtype, reuse_every, reuse_sensitivities
+    ("full, single, OSQP (today's default)", "full", "single", "osqp", "float64", 1, False),
+    ("full, split, DAQP", "full", "split", "daqp", "float64", 1, False),
+    ("frozen, single, OSQP", "frozen", "single", "osqp", "float64", 1, False),
+    ("frozen, split, DAQP", "frozen", "split", "daqp", "float64", 1, False),
+    ("+ float32", "frozen", "split", "daqp", "float32", 1, False),
+    ("+ rollout reuse", "frozen", "split", "daqp", "float32", REUSE_EVERY, False),
+    ("+ kept sensitivities", "frozen", "split", "daqp", "float32", REUSE_EVERY, True),
+)
 
 
 def trunk_errors(seconds: float = 20.0, progress=print) -> list[dict]:
@@ -210,13 +225,14 @@ def trunk_errors(seconds: float = 20.0, progress=print) -> list[dict]:
     from gnnmpc_lite.sim.trunk import TrunkSim
     from gnnmpc_lite.tracking import make_reference, run_tracking, trunk_controller
 
-    model = load_model(DEFAULT_MODEL)
+    shipped = load_model(DEFAULT_MODEL)
     rows = []
-    for name, sens, rti, backend in TRUNK_CASES:
+    for name, sens, rti, backend, dtype, every, keep in TRUNK_CASES:
         plant = TrunkSim()
         ref = make_reference("circle", 40.0, 10.0, seconds + 2.0, plant.rest_state(), plant.dt)
-        ctrl = trunk_controller(model, plant, ref, rti=rti, sensitivities=sens,
-                                solver=QPSolver(QPSettings(check_termination=10), backend=backend))
+        ctrl = trunk_controller(shipped.with_forward_dtype(dtype), plant, ref, rti=rti, sensitivities=sens,
+                                solver=QPSolver(QPSettings(check_termination=10), backend=backend),
+                                reuse_every=every, reuse_tol=REUSE_TOL, reuse_sensitivities=keep)
         res = run_tracking(plant, ctrl, ref, seconds, plan_every=0)
         sm = res.summary()
         rows.append(dict(config=name, mean_mm=sm["mean_error_mm"], max_mm=sm["max_error_mm"],
@@ -237,8 +253,15 @@ def main(argv=None) -> None:
     ap.add_argument("--rounds", type=int, default=3, help="interleaved rounds per configuration (default 3)")
     ap.add_argument("--steps", type=int, default=30, help="timed steps per round (default 30)")
     ap.add_argument("--settle", type=int, default=10, help="untimed steps before each round's timed ones (default 10)")
-    ap.add_argument("--model", type=Path, default=None, help="GNN model file (default: the shipped trunk model, data/trunk_gnn.npz)")
-    ap.add_argument("--quick", action="store_true", help="M = 300, one round of 10 steps, a smoke run (default: off)")
+    ap.add_argument("--model", type=Path, default=None,
+                    help="family GNN model file (default: the shipped family model, data/local_trunk_gnn.npz)")
+    ap.add_argument("--quick", action="store_true", help="M = 100, one round of 10 steps, a smoke run (default: off)")
+    ap.add_argument("--errors", type=int, default=None, metavar="M",
+                    help="also run each configuration's closed loop on the M-disc member for the error (default: off)")
+    ap.add_argument("--error-steps", type=int, default=300,
+                    help="control steps of each --errors closed loop, after 50 settling steps (default 300)")
+    ap.add_argument("--full-sizes", type=int, nargs="*", default=(),
+                    help="members M on which to time the full-sensitivity step (split, DAQP, float32) (default: none)")
     ap.add_argument("--trunk", action="store_true",
                     help="also run the 4-node trunk's 40 mm circle with each lever, the closed-loop error (default: off)")
     ap.add_argument("--json", type=Path, default=None, help="write the summary as JSON here (default: none)")
@@ -254,13 +277,28 @@ def main(argv=None) -> None:
     except ValueError as exc:
         raise SystemExit(str(exc))
     if args.quick:
-        args.nodes, args.rounds, args.steps, args.settle = 300, 1, 10, 5
+        args.nodes, args.rounds, args.steps, args.settle = 100, 1, 10, 5
+        args.error_steps = min(args.error_steps, 100)
     before = dgemm_gflops()
     pooled = run(args.nodes, args.rounds, args.steps, args.settle, args.model,
                  progress=lambda m: print(m, file=sys.stderr, flush=True))
     s = summarize(pooled, (before, dgemm_gflops()))
     s["M"] = args.nodes
     print_summary(s, args.nodes)
+    log = lambda m: print(m, file=sys.stderr, flush=True)  # noqa: E731
+    if args.errors:
+        s["errors"] = closed_loop_errors(args.errors, args.error_steps, model_path=args.model, progress=log)
+        base = s["errors"][0]["mean_frac"]
+        print(f"closed loop on the {args.errors}-disc member ({args.error_steps} steps): mean EE error / radius")
+        for r in s["errors"]:
+            print(f"  {r['config']:>7} {100 * r['mean_frac']:.3f} % ({r['mean_frac'] / base:.3f}x base), "
+                  f"{r['failures']} QP failures, step {r['cpu_ms']:.2f} ms CPU")
+    if args.full_sizes:
+        s["full"] = full_sizes(args.full_sizes, model_path=args.model, progress=log)
+        within = [r["M"] for r in s["full"] if r["cpu_ms"] <= s["budget_ms"]]
+        print("full sensitivities (split, DAQP, float32): " + ", ".join(
+            f"M = {r['M']}: {r['cpu_ms']:.2f} ms" for r in s["full"])
+            + f"; largest M within the budget: {max(within) if within else 'none'}")
     if args.trunk:
         s["trunk"] = trunk_errors(10.0 if args.quick else 20.0, progress=lambda m: print(m, file=sys.stderr, flush=True))
         base = s["trunk"][0]["mean_mm"]
