@@ -133,15 +133,24 @@ class LinearGraphDynamics:
         """
         return cls(A_self, A_edge, B, c, graph, time_invariant=True)
 
-    def with_nominal(self, xs, us) -> "LinearGraphDynamics":
+    def with_nominal(self, xs, us, shifted: bool = False) -> "LinearGraphDynamics":
         r"""The time-invariant model with the same ``A``, ``B`` (the same arrays) and the offsets that keep the
         nominal ``xs (N+1, M, nx)``, ``us (N, nu)`` exact, :math:`c_k = \hat x_{k+1} - A \hat x_k - B \hat u_k`
-        (sensitivities kept for a new nominal: rollout reuse, :mod:`gnnmpc_lite.nominal`). Trusted arguments."""
+        (sensitivities kept for a new nominal: rollout reuse, :mod:`gnnmpc_lite.nominal`). Trusted arguments.
+
+        ``shifted=True`` promises that ``xs[:-1]``, ``us[:-1]`` are this model's nominal shifted by one stage
+        (``xs[k] = x_hat[k+1]``): then :math:`c'_k = c_{k+1}` for ``k < N-1`` and only the last offset is formed.
+        """
         if not self.time_invariant:
             raise ValueError("`with_nominal` needs the time-invariant form (LinearGraphDynamics.stationary)")
         A_self, A_edge, B = self.A_self[0], self.A_edge[0], self.B[0]
-        pred = stationary_products(A_self, A_edge, B, self.graph, xs[:-1], us)
-        return LinearGraphDynamics.stationary(A_self, A_edge, B, xs[1:] - pred, self.graph)
+        if shifted:
+            c = np.empty_like(self.c)
+            c[:-1] = self.c[1:]
+            c[-1:] = xs[-1:] - stationary_products(A_self, A_edge, B, self.graph, xs[-2:-1], us[-1:])
+        else:
+            c = xs[1:] - stationary_products(A_self, A_edge, B, self.graph, xs[:-1], us)
+        return LinearGraphDynamics.stationary(A_self, A_edge, B, c, self.graph)
 
     def time_varying(self) -> "LinearGraphDynamics":
         """The same dynamics with ``N`` materialised stages (``time_invariant=False``): the generic form."""

@@ -233,6 +233,7 @@ class SQPRTIController:
         self._last_parts = None
         self._prepared = None  # (step, prepared QP, u_hat, lin, x_ref, rows, cost) for the next feedback
         self.nominal_source.forget()
+        self._frozen_lin = None
         self._log.clear()
 
     def reset_nominal(self) -> None:
@@ -321,13 +322,13 @@ class SQPRTIController:
             return x_hat, u_hat, None
         if self.sensitivities == "frozen":  # a real rollout from the first step on, then one stage of Jacobians
             u_shift = np.zeros(self._shape) if self.u_plan is None else self._shifted_plan()
+            prev_lin, self._frozen_lin = self._frozen_lin, None  # kept only once this step's is known finite
             x_hat, u_hat = self.nominal_source.nominal(self.model, x0, u_shift)
             t1 = time.perf_counter()
-            if self.reuse_sensitivities and self.nominal_source.was_reused and self._frozen_lin is not None:
-                lin = self._frozen_lin.with_nominal(x_hat, u_hat)
+            if self.reuse_sensitivities and self.nominal_source.was_reused and prev_lin is not None:
+                lin = prev_lin.with_nominal(x_hat, u_hat, shifted=True)  # the previous nominal shifted a stage
             else:
                 lin = self.model.linearize_frozen(x_hat, u_hat)
-            self._frozen_lin = lin
         elif self.u_plan is not None and one_pass is not None:
             u_hat = self._shifted_plan()
             x_hat, lin = one_pass(x0, u_hat)
@@ -341,6 +342,8 @@ class SQPRTIController:
         times["linearize"] += t2 - t1
         if not (np.all(np.isfinite(x_hat)) and np.all(np.isfinite(lin.c))):
             raise NonFiniteError("the model's nominal rollout or linearization is not finite")
+        if self.sensitivities == "frozen":
+            self._frozen_lin = lin
         return x_hat, u_hat, lin
 
     def step(self, x) -> np.ndarray:

@@ -125,3 +125,22 @@ def test_reuse_keeps_the_trunk_tracking_error():
         if every > 1:
             assert ctrl.nominal_source.reused > 0.8 * (ctrl.nominal_source.reused + ctrl.nominal_source.fresh)
     assert errors[20] <= 1.05 * errors[1]
+
+
+def test_shifted_offsets_equal_the_recomputed_ones():
+    """``with_nominal(shifted=True)`` reuses ``c_{k+1}`` and forms only the last offset: the same model as forming
+    every offset of the shifted nominal again (and both reproduce the nominal)."""
+    model = GNNDynamics.init(chain(5), 2, 0.01, seed=3)
+    rng = np.random.default_rng(4)
+    x0, us = 0.01 * rng.standard_normal((5, 6)), 0.3 * rng.standard_normal((6, 2))
+    xs = model.rollout(x0, us)
+    lin = model.linearize_frozen(xs, us)
+    u2 = np.concatenate([us[1:], 0.3 * rng.standard_normal((1, 2))])
+    xs2 = np.concatenate([xs[1:], model.step(xs[-1], u2[-1])[None]])
+    fast, slow = lin.with_nominal(xs2, u2, shifted=True), lin.with_nominal(xs2, u2)
+    np.testing.assert_allclose(fast.c, slow.c, rtol=0, atol=1e-15)
+    assert fast.A_self.base is lin.A_self.base or np.shares_memory(fast.A_self, lin.A_self)
+    X = [xs2[0]]
+    for k in range(6):
+        X.append(fast.step(k, X[-1], u2[k]))
+    np.testing.assert_allclose(np.array(X), xs2, rtol=0, atol=1e-14)
