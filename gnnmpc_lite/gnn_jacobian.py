@@ -23,6 +23,7 @@ from __future__ import annotations
 import numpy as np
 
 from .linear import LinearGraphDynamics, stationary_products
+from .mlp import batched_matmul
 
 __all__ = ["frozen_blocks", "jacobian_blocks"]
 
@@ -70,14 +71,25 @@ def _block(model, xs, us, acts, x_next):
     n, m = xs.shape[:2]
     k_msg = fold.psi.n_out
     psi_acts, phi_acts = acts
-    Jz = fold.phi.jacobian(None, acts=phi_acts)  # d dv / d [x, m, u]: (n, M, 3, 6 + k + nu)
-    D_x = Jz[..., :NX]
     nu, cfg = model.nu, model.config
-    D_u = Jz[..., NX + k_msg:NX + k_msg + nu]  # the attribute columns are static: never used
-    if cfg.attr_input:  # the products a u: d/du = a (GNNConfig.attr_input)
-        lo = NX + k_msg + nu + cfg.attr_dim
-        J_prod = Jz[..., lo:lo + cfg.attr_dim * nu].reshape(n, m, 3, cfg.attr_dim, nu)
-        D_u = D_u + np.einsum("nmcau,ma->nmcu", J_prod, model.node_attr)
+    if len(fold.phi.weights) > 1:  # only the columns of [x, m] and of u: the attribute columns are static
+        W0, o_u = fold.phi.weights[0], NX + k_msg
+        G1 = fold.phi.first_cotangent(phi_acts)  # d dv / d (phi's first pre-activation): (n, M, 3, h1)
+        Jz = batched_matmul(G1, W0[:o_u].T)  # d dv / d [x, m]: (n, M, 3, 6 + k)
+        if cfg.attr_input:  # each node's input weight W_u + sum_j a_j W_(a_j u) (GNNConfig.attr_input)
+            W_au = W0[o_u + nu + cfg.attr_dim:].reshape(cfg.attr_dim, nu, -1)
+            W_in = W0[o_u:o_u + nu] + np.einsum("ma,auh->muh", model.node_attr, W_au)  # (M, nu, h1)
+            D_u = np.matmul(G1, W_in.transpose(0, 2, 1))
+        else:
+            D_u = batched_matmul(G1, W0[o_u:o_u + nu].T)
+    else:  # a linear phi: its Jacobian is its weight
+        Jz = fold.phi.jacobian(None, acts=phi_acts)
+        D_u = Jz[..., NX + k_msg:NX + k_msg + nu]
+        if cfg.attr_input:
+            lo = NX + k_msg + nu + cfg.attr_dim
+            J_prod = Jz[..., lo:lo + cfg.attr_dim * nu].reshape(n, m, 3, cfg.attr_dim, nu)
+            D_u = D_u + np.einsum("nmcau,ma->nmcu", J_prod, model.node_attr)
+    D_x = Jz[..., :NX]
     if g.n_edge:
         rows = Jz[:, g.receivers, :, NX:NX + k_msg]  # (n, E, 3, k): d dv_i / d m_i at each edge's receiver
         D_e = fold.psi.vjp(psi_acts, rows)  # (n, E, 3, 6): d dv_i / d e_ij

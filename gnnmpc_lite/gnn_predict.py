@@ -28,6 +28,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from .mlp import batched_matmul
+
 __all__ = ["Predictor"]
 
 NX = 6
@@ -88,16 +90,16 @@ class Predictor:
         xd = x.astype(self.dtype, copy=False)
         h = self.diff(xd)  # (..., E, 6)
         for i, (w, b) in enumerate(zip(self.psi_W, self.psi_b)):
-            h = _matmul(h, w)
+            h = batched_matmul(h, w)
             h += b
             if i < len(self.psi_W) - 1:
                 np.maximum(h, 0.0, out=h)
         msg = self.sum(h)  # (..., M, k)
         z = np.concatenate([xd, msg.astype(self.dtype, copy=False)], axis=-1)
-        h = self.add_stage_bias(_matmul(z, self.W_xm), u)
+        h = self.add_stage_bias(batched_matmul(z, self.W_xm), u)
         np.maximum(h, 0.0, out=h)
         for i, (w, b) in enumerate(zip(self.phi_W, self.phi_b)):
-            h = _matmul(h, w)
+            h = batched_matmul(h, w)
             h += b
             if i < len(self.phi_W) - 1:
                 np.maximum(h, 0.0, out=h)
@@ -110,9 +112,3 @@ class Predictor:
             node += 2 * self.W_au.shape[0] * self.W_au.shape[2]
         return node, 2 * sum(w.size for w in self.psi_W)
 
-
-def _matmul(a: np.ndarray, w: np.ndarray) -> np.ndarray:
-    """``a (..., n) @ w (n, k)`` as one BLAS call."""
-    if a.ndim == 2:
-        return a @ w
-    return (a.reshape(-1, a.shape[-1]) @ w).reshape(a.shape[:-1] + (w.shape[1],))

@@ -23,10 +23,10 @@ import numpy as np
 
 from ._checks import as_float_array
 
-__all__ = ["MLP"]
+__all__ = ["MLP", "batched_matmul"]
 
 
-def _matmul(a: np.ndarray, w: np.ndarray) -> np.ndarray:
+def batched_matmul(a: np.ndarray, w: np.ndarray) -> np.ndarray:
     """``a (..., n) @ w (n, k)`` as one BLAS call: NumPy would otherwise loop a small gemm per leading index."""
     if a.ndim == 2:
         return a @ w
@@ -117,10 +117,10 @@ class MLP:
         """Evaluate on a batch, ``x (..., n_in) -> y (..., n_out)``."""
         h = np.asarray(x, dtype=np.float64)
         for w, b in zip(self.weights[:-1], self.biases[:-1]):
-            h = _matmul(h, w)
+            h = batched_matmul(h, w)
             h += b
             np.maximum(h, 0.0, out=h)
-        return _matmul(h, self.weights[-1]) + self.biases[-1]
+        return batched_matmul(h, self.weights[-1]) + self.biases[-1]
 
     __call__ = forward
 
@@ -139,14 +139,14 @@ class MLP:
             if out is not None and h.ndim == 2:
                 h = np.matmul(h, w, out=out[layer + 1])
             else:
-                h = _matmul(h, w)
+                h = batched_matmul(h, w)
                 if out is not None:
                     out[layer + 1][...] = h
                     h = out[layer + 1]
             h += b
             np.maximum(h, 0.0, out=h)
             acts.append(h)
-        return _matmul(h, self.weights[-1]) + self.biases[-1], acts
+        return batched_matmul(h, self.weights[-1]) + self.biases[-1], acts
 
     # ------------------------------------------------------------------ derivatives
     def backward(self, acts: list[np.ndarray], grad_out, need_input: bool = True):
@@ -177,7 +177,7 @@ class MLP:
             grads[2 * layer + 1] = g2.sum(axis=0)
             if layer == 0 and not need_input:
                 break
-            g = _matmul(g, self.weights[layer].T)
+            g = batched_matmul(g, self.weights[layer].T)
             if layer > 0:
                 g *= _relu_mask(h)  # ReLU subgradient, 0 at 0
         return grads, (g if need_input else None)
@@ -190,7 +190,7 @@ class MLP:
         """
         g = np.asarray(rows, dtype=np.float64)
         for layer in range(len(self.weights) - 1, -1, -1):
-            g = _matmul(g, self.weights[layer].T)
+            g = batched_matmul(g, self.weights[layer].T)
             if layer > 0:
                 g = _masked(g, acts[layer])
         return g
@@ -211,19 +211,32 @@ class MLP:
             _, acts = self.forward_cache(x)
         n_l = len(self.weights)
         if self.n_out <= self.n_in:  # reverse: start from W_L^T, shape (n_out, n_{L-1})
-            g = self.weights[-1].T
-            for layer in range(n_l - 1, 0, -1):
-                g = g * _relu_mask(acts[layer])[..., None, :] if g.ndim == 2 else _masked(g, acts[layer])
-                g = _matmul(g, self.weights[layer - 1].T)
-            return np.broadcast_to(g, acts[0].shape[:-1] + g.shape[-2:]) if n_l == 1 else g
+            if n_l == 1:
+                return np.broadcast_to(self.weights[0].T, acts[0].shape[:-1] + (self.n_out, self.n_in))
+            return batched_matmul(self.first_cotangent(acts), self.weights[0].T)
         # forward: tangents t of shape (..., n_in, n_l), start from W_1
         t = self.weights[0]
         for layer in range(1, n_l):
             t = t * _relu_mask(acts[layer])[..., None, :] if t.ndim == 2 else _masked(t, acts[layer])
-            t = _matmul(t, self.weights[layer])
+            t = batched_matmul(t, self.weights[layer])
         if n_l == 1:
             t = np.broadcast_to(t, acts[0].shape[:-1] + t.shape)
         return np.swapaxes(t, -1, -2)
+
+    def first_cotangent(self, acts: list[np.ndarray]) -> np.ndarray:
+        r"""The output's rows pulled back to the first layer's pre-activation, :math:`\partial y / \partial z_1`
+        with :math:`z_1 = x W_1 + b_1`, shape ``(..., n_out, n_1)`` (at least two layers): the input Jacobian is
+        this times :math:`W_1^\top`, and a caller that needs only some input columns multiplies only those rows of
+        :math:`W_1` (:mod:`gnnmpc_lite.gnn_jacobian`)."""
+        n_l = len(self.weights)
+        if n_l < 2:
+            raise ValueError("`first_cotangent` needs an MLP with at least one hidden layer")
+        g = self.weights[-1].T
+        for layer in range(n_l - 1, 0, -1):
+            g = g * _relu_mask(acts[layer])[..., None, :] if g.ndim == 2 else _masked(g, acts[layer])
+            if layer > 1:
+                g = batched_matmul(g, self.weights[layer - 1].T)
+        return g
 
     def flops_forward(self) -> int:
         """Multiply-add flops (2 per MAC) of one forward pass for one sample."""
