@@ -184,6 +184,46 @@ def print_summary(s: dict, M: int) -> None:
           f"{'met' if best['feedback_met'] else 'MISSED'} ({best['feedback_cpu_ms']:.2f} ms)")
 
 
+LABELS = {"base": "base: frozen, single phase, OSQP, float64, fresh rollout",
+          "split": "+ RTI preparation / feedback split", "daqp": "+ DAQP instead of OSQP",
+          "float32": "+ float32 forward passes (prediction path)", "reuse": "+ rollout reuse (every 20, 1 mm)",
+          "keep": "+ kept sensitivities for reused nominals"}
+
+
+def markdown(s: dict) -> str:
+    """The summary's tables in Markdown (docs/realtime.md is written from a run's JSON this way)."""
+    out = [f"Budget: 1 GFLOP at the run's slower dgemm rate ({min(s['dgemm_gflops']):.1f} GFLOP/s) = "
+           f"**{s['budget_ms']:.1f} ms**; feedback target **{s['budget_ms'] / 5:.1f} ms**.", "",
+           "| configuration | period CPU [ms] (p95) | feedback CPU [ms] (p95) | x previous | x base | rollout | "
+           "linearize | condense | QP | EE error / radius | QP failures |",
+           "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for c, r in s["configs"].items():
+        out.append(f"| {LABELS.get(c, c)} | {r['cpu_ms']:.1f} ({r['cpu_p95_ms']:.1f}) | {r['feedback_cpu_ms']:.2f} "
+                   f"({r['feedback_cpu_p95_ms']:.2f}) | {r['ratio_to_previous']:.2f} | {r['ratio_to_base']:.2f} | "
+                   f"{r['shift_ms']:.1f} | {r['linearize_ms']:.1f} | {r['condense_ms']:.1f} | {r['solve_ms']:.2f} | "
+                   f"{100 * r['ee_mean_frac']:.1f} % | {r['failures']} |")
+    if s.get("errors"):
+        base = s["errors"][0]["mean_frac"]
+        out += ["", f"Closed loop on the {s['errors'][0]['M']}-disc member (MuJoCo):", "",
+                "| configuration | mean EE error / radius | x base | max [mm] | step CPU [ms] | QP failures |",
+                "| --- | --- | --- | --- | --- | --- |"]
+        out += [f"| {LABELS.get(r['config'], r['config'])} | {100 * r['mean_frac']:.2f} % | "
+                f"{r['mean_frac'] / base:.3f} | {r['max_mm']:.4f} | {r['cpu_ms']:.1f} | {r['failures']} |"
+                for r in s["errors"]]
+    if s.get("trunk"):
+        base = s["trunk"][0]["mean_mm"]
+        out += ["", "The 4-node trunk's 40 mm circle (MuJoCo, shipped model):", "",
+                "| configuration | mean / max EE error [mm] | x default | step CPU [ms] | feedback CPU [ms] | QP failures |",
+                "| --- | --- | --- | --- | --- | --- |"]
+        out += [f"| {r['config']} | {r['mean_mm']:.3f} / {r['max_mm']:.3f} | {r['mean_mm'] / base:.3f} | "
+                f"{r['cpu_ms']:.2f} | {r['feedback_cpu_ms']:.2f} | {r['failures']} |" for r in s["trunk"]]
+    if s.get("full"):
+        out += ["", "Full sensitivities (split, DAQP, float32): "
+                + ", ".join(f"M = {r['M']}: {r['cpu_ms']:.1f} ms (feedback {r['feedback_cpu_ms']:.1f})"
+                            for r in s["full"]) + "."]
+    return "\n".join(out)
+
+
 def plot(s: dict, path: Path) -> None:
     import matplotlib.pyplot as plt
 
@@ -266,6 +306,9 @@ def main(argv=None) -> None:
                     help="also run the 4-node trunk's 40 mm circle with each lever, the closed-loop error (default: off)")
     ap.add_argument("--json", type=Path, default=None, help="write the summary as JSON here (default: none)")
     ap.add_argument("--plot", type=Path, default=None, help="draw the bar chart here (default: none)")
+    ap.add_argument("--markdown", action="store_true", help="also print the tables as Markdown (default: off)")
+    ap.add_argument("--from-json", type=Path, default=None,
+                    help="print the tables of a stored run (its --json file) instead of measuring (default: off)")
     args = ap.parse_args(argv)
     from gnnmpc_lite.outputs import check_output_path
 
@@ -276,6 +319,9 @@ def main(argv=None) -> None:
             check_output_path(args.plot, plot=True)
     except ValueError as exc:
         raise SystemExit(str(exc))
+    if args.from_json is not None:
+        print(markdown(json.loads(args.from_json.read_text())))
+        return
     if args.quick:
         args.nodes, args.rounds, args.steps, args.settle = 100, 1, 10, 5
         args.error_steps = min(args.error_steps, 100)
@@ -306,6 +352,8 @@ def main(argv=None) -> None:
         for r in s["trunk"]:
             print(f"  {r['config']:<28} {r['mean_mm']:.3f} / {r['max_mm']:.3f} mm ({r['mean_mm'] / base:.3f}x), "
                   f"{r['cpu_ms']:.2f} ms, feedback {r['feedback_cpu_ms']:.2f} ms, {r['failures']} QP failures")
+    if args.markdown:
+        print(markdown(s))
     if args.json is not None:
         from gnnmpc_lite.io import write_atomic
 
