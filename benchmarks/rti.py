@@ -23,8 +23,9 @@ timed steps as a fraction of the radius, and the budget: the time of 1 GFLOP at 
 
 ``--errors M``: each configuration's closed-loop error on the M-disc member over ``--error-steps`` steps (the
 levers are kept only where the error stays within 5 % of ``base``); ``--trunk``: the same on the 4-node trunk's
-40 mm circle; ``--full-sizes``: the full-sensitivity step (split, DAQP, float32) at several M, for the largest M
-within the budget.
+40 mm circle; ``--full-sizes``: the full-sensitivity step (split, DAQP, float32, then with rollout reuse and kept
+sensitivities: the previous stages' linearization shifted, one new stage) at several M, for the largest M within
+the budget.
 
 Run ``python -m benchmarks.rti`` (``--quick``: M = 100, fewer steps; ``--json PATH``, ``--plot PATH``).
 """
@@ -131,18 +132,23 @@ def closed_loop_errors(M: int, steps: int, settle: int = 50, model_path=None, pr
 
 
 def full_sizes(sizes, steps: int = 30, settle: int = 10, model_path=None, progress=print) -> list[dict]:
-    """The full-sensitivity step (split, DAQP, float32) on the members ``sizes``: period and feedback CPU."""
+    """The full-sensitivity step on the members ``sizes``, without (``float32``: split, DAQP, float32) and with
+    rollout reuse and kept sensitivities (``keep``): period and feedback CPU, and the EE error of the timed steps."""
     rows = []
     for M in sizes:
-        plant, ctrl, ref, radius = family_controller(M, "float32", steps + settle, model_path, sensitivities="full")
-        x = plant.reset()
-        for _ in range(settle + steps):
-            x = plant.step(ctrl.step(x))
-        t = ctrl.timings
-        rows.append(dict(M=M, cpu_ms=float(np.median(1e3 * t["cpu"][-steps:])),
-                         feedback_cpu_ms=float(np.median(1e3 * t["feedback_cpu"][-steps:])), failures=ctrl.failures))
-        if progress:
-            progress(f"full sensitivities, M = {M}: period {rows[-1]['cpu_ms']:.2f} ms CPU")
+        for config in ("float32", "keep"):
+            plant, ctrl, ref, radius = family_controller(M, config, steps + settle, model_path, sensitivities="full")
+            x, err = plant.reset(), []
+            for i in range(settle + steps):
+                x = plant.step(ctrl.step(x))
+                if i >= settle:
+                    err.append(ee_error(plant, ref, ctrl.n - 1, x) / radius)
+            t = ctrl.timings
+            rows.append(dict(M=M, config=config, cpu_ms=float(np.median(1e3 * t["cpu"][-steps:])),
+                             feedback_cpu_ms=float(np.median(1e3 * t["feedback_cpu"][-steps:])),
+                             ee_mean_frac=float(np.mean(err)), failures=ctrl.failures))
+            if progress:
+                progress(f"full sensitivities, M = {M}, {config}: period {rows[-1]['cpu_ms']:.2f} ms CPU")
     return rows
 
 
@@ -218,9 +224,12 @@ def markdown(s: dict) -> str:
         out += [f"| {r['config']} | {r['mean_mm']:.3f} / {r['max_mm']:.3f} | {r['mean_mm'] / base:.3f} | "
                 f"{r['cpu_ms']:.2f} | {r['feedback_cpu_ms']:.2f} | {r['failures']} |" for r in s["trunk"]]
     if s.get("full"):
-        out += ["", "Full sensitivities (split, DAQP, float32): "
-                + ", ".join(f"M = {r['M']}: {r['cpu_ms']:.1f} ms (feedback {r['feedback_cpu_ms']:.1f})"
-                            for r in s["full"]) + "."]
+        out += ["", "Full sensitivities (split, DAQP, float32; then with rollout reuse and kept sensitivities):", "",
+                "| M | configuration | period CPU [ms] | feedback CPU [ms] | within the budget | EE error / radius |",
+                "| --- | --- | --- | --- | --- | --- |"]
+        out += [f"| {r['M']} | {LABELS.get(r['config'], r['config'])} | {r['cpu_ms']:.1f} | {r['feedback_cpu_ms']:.1f} "
+                f"| {'yes' if r['cpu_ms'] <= s['budget_ms'] else 'no'} | {100 * r['ee_mean_frac']:.1f} % |"
+                for r in s["full"]]
     return "\n".join(out)
 
 
@@ -248,6 +257,7 @@ def plot(s: dict, path: Path) -> None:
 TRUNK_CASES = (  # name, sensitivities, rti, backend, forward dtype, reuse_every, reuse_sensitivities
     ("full, single, OSQP (today's default)", "full", "single", "osqp", "float64", 1, False),
     ("full, split, DAQP", "full", "split", "daqp", "float64", 1, False),
+    ("full, split, DAQP, float32, reuse, kept", "full", "split", "daqp", "float32", REUSE_EVERY, True),
     ("frozen, single, OSQP", "frozen", "single", "osqp", "float64", 1, False),
     ("frozen, split, DAQP", "frozen", "split", "daqp", "float64", 1, False),
     ("+ float32", "frozen", "split", "daqp", "float32", 1, False),
@@ -341,10 +351,12 @@ def main(argv=None) -> None:
                   f"{r['failures']} QP failures, step {r['cpu_ms']:.2f} ms CPU")
     if args.full_sizes:
         s["full"] = full_sizes(args.full_sizes, model_path=args.model, progress=log)
-        within = [r["M"] for r in s["full"] if r["cpu_ms"] <= s["budget_ms"]]
-        print("full sensitivities (split, DAQP, float32): " + ", ".join(
-            f"M = {r['M']}: {r['cpu_ms']:.2f} ms" for r in s["full"])
-            + f"; largest M within the budget: {max(within) if within else 'none'}")
+        for config in ("float32", "keep"):
+            rows = [r for r in s["full"] if r["config"] == config]
+            within = [r["M"] for r in rows if r["cpu_ms"] <= s["budget_ms"]]
+            print(f"full sensitivities ({LABELS[config]}, cumulative): " + ", ".join(
+                f"M = {r['M']}: {r['cpu_ms']:.2f} ms ({100 * r['ee_mean_frac']:.1f} %)" for r in rows)
+                + f"; largest M within the budget: {max(within) if within else 'none'}")
     if args.trunk:
         s["trunk"] = trunk_errors(10.0 if args.quick else 20.0, progress=lambda m: print(m, file=sys.stderr, flush=True))
         base = s["trunk"][0]["mean_mm"]

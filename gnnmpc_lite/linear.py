@@ -152,6 +152,15 @@ class LinearGraphDynamics:
             c = xs[1:] - stationary_products(A_self, A_edge, B, self.graph, xs[:-1], us)
         return LinearGraphDynamics.stationary(A_self, A_edge, B, c, self.graph)
 
+    def shifted(self, last: "LinearGraphDynamics") -> "LinearGraphDynamics":
+        r"""Stages ``1 .. N-1`` of this model followed by stage 0 of ``last`` (time-varying, horizon ``N``): the
+        linearization along a nominal shifted by one stage (rollout reuse with full sensitivities). Trusted."""
+        lin = self.time_varying() if self.time_invariant else self
+        new = last.time_varying() if last.time_invariant else last
+        parts = {name: np.concatenate([getattr(lin, name)[1:], getattr(new, name)[:1]])
+                 for name in ("A_self", "A_edge", "B", "c")}
+        return LinearGraphDynamics(graph=self.graph, **parts)
+
     def time_varying(self) -> "LinearGraphDynamics":
         """The same dynamics with ``N`` materialised stages (``time_invariant=False``): the generic form."""
         return LinearGraphDynamics(np.array(self.A_self), np.array(self.A_edge), np.array(self.B),

@@ -127,12 +127,14 @@ class SQPRTIController:
         embedding), so the plans differ slightly from ``"single"``. The first step, and any step after a
         failed or skipped preparation, runs single-phase.
     reuse_every : int
-        Rollout reuse (:mod:`~gnnmpc_lite.nominal`; frozen sensitivities only): ``1`` (default) rolls the shifted
-        plan out at every step; ``R > 1`` shifts the last nominal by one stage instead (one model step, not ``N``)
-        for up to ``R - 1`` steps between fresh rollouts.
+        Rollout reuse (:mod:`~gnnmpc_lite.nominal`): ``1`` (default) rolls the shifted plan out at every step;
+        ``R > 1`` shifts the last nominal by one stage instead (one model step, not ``N``) for up to ``R - 1``
+        steps between fresh rollouts. With full sensitivities it needs ``reuse_sensitivities``.
     reuse_sensitivities : bool
-        With rollout reuse, also keep the frozen :math:`A, B` of the last fresh nominal for the reused ones (only
-        the offsets are formed again; the Toeplitz preparation then keeps its Hessian and rows). Default False.
+        With rollout reuse, also keep the linearization for the reused nominals. Frozen: the :math:`A, B` of the
+        last fresh nominal, the offsets shifted by a stage (the Toeplitz preparation then keeps its Hessian and
+        rows); full: the stages shifted by one and only the new last stage linearized (exact along the reused
+        nominal). Default False.
     reuse_tol : float
         The safeguard of rollout reuse: a fresh rollout whenever the state the nominal should start from deviates
         from the reused nominal's first stage by more than ``reuse_tol`` metres in any node's position (default
@@ -164,10 +166,10 @@ class SQPRTIController:
         if not isinstance(reuse_sensitivities, (bool, np.bool_)):
             raise TypeError(f"`reuse_sensitivities` must be a bool, got {type(reuse_sensitivities).__name__}")
         self.reuse_sensitivities = bool(reuse_sensitivities)
-        self._frozen_lin = None  # the last frozen linearization (kept sensitivities for reused nominals)
-        if self.nominal_source.every > 1 and sensitivities != "frozen":
-            raise ValueError(f"`reuse_every`={reuse_every} needs sensitivities='frozen' (full sensitivities run a "
-                             f"forward pass at every stage anyway), got sensitivities={sensitivities!r}")
+        self._kept_lin = None  # the last linearization (kept sensitivities for reused nominals)
+        if self.nominal_source.every > 1 and sensitivities == "full" and not reuse_sensitivities:
+            raise ValueError(f"`reuse_every`={reuse_every} with sensitivities='full' needs reuse_sensitivities=True "
+                             f"(re-linearizing every stage runs a forward pass at every stage anyway)")
         if int(getattr(model, "nu", ocp.nu)) != ocp.nu:
             raise ValueError(f"`model.nu`={model.nu} and `ocp.nu`={ocp.nu} must agree")
         self.reference_shift = as_int(reference_shift, "reference_shift", low=0)
@@ -233,7 +235,7 @@ class SQPRTIController:
         self._last_parts = None
         self._prepared = None  # (step, prepared QP, u_hat, lin, x_ref, rows, cost) for the next feedback
         self.nominal_source.forget()
-        self._frozen_lin = None
+        self._kept_lin = None
         self._log.clear()
 
     def reset_nominal(self) -> None:
@@ -320,15 +322,24 @@ class SQPRTIController:
             if not np.all(np.isfinite(x_hat)):
                 raise NonFiniteError("the model's nominal rollout is not finite")
             return x_hat, u_hat, None
-        if self.sensitivities == "frozen":  # a real rollout from the first step on, then one stage of Jacobians
+        reuse = self.nominal_source.every > 1 and (self.sensitivities == "frozen" or self.u_plan is not None)
+        if reuse:  # rollout reuse (nominal.py): the kept linearization is shifted when the nominal was
             u_shift = np.zeros(self._shape) if self.u_plan is None else self._shifted_plan()
-            prev_lin, self._frozen_lin = self._frozen_lin, None  # kept only once this step's is known finite
+            prev_lin, self._kept_lin = self._kept_lin, None  # kept only once this step's is known finite
             x_hat, u_hat = self.nominal_source.nominal(self.model, x0, u_shift)
             t1 = time.perf_counter()
-            if self.reuse_sensitivities and self.nominal_source.was_reused and prev_lin is not None:
-                lin = prev_lin.with_nominal(x_hat, u_hat, shifted=True)  # the previous nominal shifted a stage
-            else:
-                lin = self.model.linearize_frozen(x_hat, u_hat)
+            keep = self.reuse_sensitivities and self.nominal_source.was_reused and prev_lin is not None
+            if self.sensitivities == "frozen":
+                lin = prev_lin.with_nominal(x_hat, u_hat, shifted=True) if keep else \
+                    self.model.linearize_frozen(x_hat, u_hat)
+            else:  # full: the previous stages shifted, one new stage linearized
+                lin = prev_lin.shifted(self.model.linearize(x_hat[-2:-1], u_hat[-1:])) if keep else \
+                    self.model.linearize(x_hat[:-1], u_hat)
+        elif self.sensitivities == "frozen":  # a real rollout from the first step on, then one stage of Jacobians
+            u_hat = np.zeros(self._shape) if self.u_plan is None else self._shifted_plan()
+            x_hat = self.model.rollout(x0, u_hat)
+            t1 = time.perf_counter()
+            lin = self.model.linearize_frozen(x_hat, u_hat)
         elif self.u_plan is not None and one_pass is not None:
             u_hat = self._shifted_plan()
             x_hat, lin = one_pass(x0, u_hat)
@@ -342,8 +353,8 @@ class SQPRTIController:
         times["linearize"] += t2 - t1
         if not (np.all(np.isfinite(x_hat)) and np.all(np.isfinite(lin.c))):
             raise NonFiniteError("the model's nominal rollout or linearization is not finite")
-        if self.sensitivities == "frozen":
-            self._frozen_lin = lin
+        if reuse:
+            self._kept_lin = lin
         return x_hat, u_hat, lin
 
     def step(self, x) -> np.ndarray:

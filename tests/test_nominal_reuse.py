@@ -63,7 +63,7 @@ def test_the_safeguard_rolls_out_afresh_beyond_the_tolerance():
 @pytest.mark.parametrize("kwargs, match", [
     (dict(reuse_every=0), "reuse_every"), (dict(reuse_every=2.5), "reuse_every"),
     (dict(reuse_tol=-1.0), "reuse_tol"), (dict(reuse_tol=np.nan), "reuse_tol"),
-    (dict(reuse_every=4, sensitivities="full"), "needs sensitivities='frozen'"),
+    (dict(reuse_every=4, sensitivities="full"), "needs reuse_sensitivities=True"),
 ])
 def test_bad_reuse_options_are_refused_by_name(kwargs, match):
     model = _model()
@@ -144,3 +144,30 @@ def test_shifted_offsets_equal_the_recomputed_ones():
     for k in range(6):
         X.append(fast.step(k, X[-1], u2[k]))
     np.testing.assert_allclose(np.array(X), xs2, rtol=0, atol=1e-14)
+
+
+@pytest.mark.parametrize("rti", ["single", "split"])
+def test_full_sensitivities_kept_are_the_linearization_along_the_reused_nominal(rti):
+    """Full sensitivities with reuse: the previous stages shifted plus one new stage is exactly ``linearize``
+    along the reused nominal, and the QP is the oracle's at that linearization."""
+    model, plant = _model(), _model(seed=7)
+    ocp = tracking_ocp(6, 4, 2, q_pos=50.0, q_vel=0.5, r=0.1, u_min=-np.ones(2), u_max=np.ones(2))
+    ref = np.tile(0.02 * np.random.default_rng(1).standard_normal((1, 4, 6)), (60, 1, 1))
+    ctrl = SQPRTIController(model, ocp, solver=QPSolver(TIGHT), sensitivities="full", rti=rti, reuse_every=4,
+                            reuse_tol=1.0, reuse_sensitivities=True)
+    ctrl.set_reference(ref)
+    x = 0.01 * np.random.default_rng(2).standard_normal((4, 6))
+    checked = 0
+    for step in range(9):
+        ctrl.step(x)
+        if rti == "single" and ctrl.nominal_source.was_reused:
+            xs, us = ctrl.nominal_source.last
+            ref_lin = model.linearize(xs[:-1], us)
+            for name in ("A_self", "A_edge", "B", "c"):
+                np.testing.assert_allclose(getattr(ctrl.last_lin, name), getattr(ref_lin, name), rtol=1e-11,
+                                           atol=1e-13)
+            checked += 1
+        if step >= 2:
+            assert_qp_close(ctrl.last_qp, condense(ctrl.last_lin, ctrl.last_ocp, x), rtol=1e-9)
+        x = plant.step(x, ctrl.u_applied)
+    assert ctrl.nominal_source.reused >= 4 and (rti == "split" or checked >= 4)
