@@ -219,7 +219,8 @@ def markdown(s: dict) -> str:
     if s.get("trunk"):
         base = s["trunk"][0]["mean_mm"]
         out += ["", "The 4-node trunk's 40 mm circle (MuJoCo, shipped model):", "",
-                "| configuration | mean / max EE error [mm] | x default | step CPU [ms] | feedback CPU [ms] | QP failures |",
+                "| configuration | mean / max EE error [mm] | x default | step CPU [ms] | feedback CPU [ms] "
+                "| QP failures |",
                 "| --- | --- | --- | --- | --- | --- |"]
         out += [f"| {r['config']} | {r['mean_mm']:.3f} / {r['max_mm']:.3f} | {r['mean_mm'] / base:.3f} | "
                 f"{r['cpu_ms']:.2f} | {r['feedback_cpu_ms']:.2f} | {r['failures']} |" for r in s["trunk"]]
@@ -291,7 +292,8 @@ def trunk_errors(seconds: float = 20.0, progress=print) -> list[dict]:
                          failures=sm["qp_failures"]))
         if progress:
             r = rows[-1]
-            progress(f"trunk {name}: mean {r['mean_mm']:.3f} mm, max {r['max_mm']:.3f} mm, step {r['cpu_ms']:.2f} ms CPU")
+            progress(f"trunk {name}: mean {r['mean_mm']:.3f} mm, max {r['max_mm']:.3f} mm, "
+                     f"step {r['cpu_ms']:.2f} ms CPU")
     return rows
 
 
@@ -313,7 +315,8 @@ def main(argv=None) -> None:
     ap.add_argument("--full-sizes", type=int, nargs="*", default=(),
                     help="members M on which to time the full-sensitivity step (split, DAQP, float32) (default: none)")
     ap.add_argument("--trunk", action="store_true",
-                    help="also run the 4-node trunk's 40 mm circle with each lever, the closed-loop error (default: off)")
+                    help="also run the 4-node trunk's 40 mm circle with each lever, the closed-loop error "
+                         "(default: off)")
     ap.add_argument("--json", type=Path, default=None, help="write the summary as JSON here (default: none)")
     ap.add_argument("--plot", type=Path, default=None, help="draw the bar chart here (default: none)")
     ap.add_argument("--markdown", action="store_true", help="also print the tables as Markdown (default: off)")
@@ -358,7 +361,7 @@ def main(argv=None) -> None:
                 f"M = {r['M']}: {r['cpu_ms']:.2f} ms ({100 * r['ee_mean_frac']:.1f} %)" for r in rows)
                 + f"; largest M within the budget: {max(within) if within else 'none'}")
     if args.trunk:
-        s["trunk"] = trunk_errors(10.0 if args.quick else 20.0, progress=lambda m: print(m, file=sys.stderr, flush=True))
+        s["trunk"] = trunk_errors(10.0 if args.quick else 20.0, progress=log)
         base = s["trunk"][0]["mean_mm"]
         print("4-node trunk, 40 mm circle (MuJoCo, shipped model): mean / max EE error, step CPU, feedback CPU")
         for r in s["trunk"]:

@@ -55,7 +55,7 @@ class Predictor:
         psi, phi, k, n_a = folded.psi, folded.phi, folded.psi.n_out, config.attr_dim
         self.diff, self.sum, self.graph = folded.diff, folded.sum, graph
         W1, b1 = phi.weights[0], phi.biases[0]
-        o_m, o_u, o_a = NX, NX + k, NX + k + nu
+        o_u, o_a = NX + k, NX + k + nu
         self.W_xm = cast(W1[:o_u])  # rows of [x, m]
         self.W_u = W1[o_u:o_a]  # (nu, h): float64, formed per stage into a bias row
         static = np.broadcast_to(b1, (graph.n_node, b1.size)).copy()
@@ -106,7 +106,7 @@ class Predictor:
         return h
 
     def flops(self) -> tuple[int, int]:
-        """Multiply-add flops ``(per node, per edge)`` of one stage (2 per multiply-add; biases and ReLUs not counted)."""
+        """Flops ``(per node, per edge)`` of one stage (2 per multiply-add; biases and ReLUs not counted)."""
         node = 2 * (self.W_xm.size + sum(w.size for w in self.phi_W))
         if self.W_au is not None:
             node += 2 * self.W_au.shape[0] * self.W_au.shape[2]

@@ -266,7 +266,8 @@ def expand(lin, x0, U) -> np.ndarray:
 
 def stationary_products(A_self, A_edge, B, graph, xs, us) -> np.ndarray:
     r""":math:`A^{ii} x^i_k + \sum_j A^{ij} x^j_k + B^i u_k` of every stage and node for time-invariant blocks
-    ``A_self (M, nx, nx)``, ``A_edge (E, nx, nx)``, ``B (M, nx, nu)``, ``xs (K, M, nx)``, ``us (K, nu)`` -> ``(K, M, nx)``.
+    ``A_self (M, nx, nx)``, ``A_edge (E, nx, nx)``, ``B (M, nx, nu)``, ``xs (K, M, nx)``, ``us (K, nu)``
+    -> ``(K, M, nx)``.
 
     Node-major: each node's row of blocks :math:`[A^{ii}, A^{ij_1}, \dots]` (padded to the maximal in-degree
     with zeros) times its stacked ``(nx (1 + d), K)`` states, one batched product for all stages; measured 10x
