@@ -109,6 +109,8 @@ def condense_side_by_side(ctrl, repeats: int = 5) -> tuple[float, float]:
         cond.update(data, ocp.x_ref, x0, ocp.u_prev, ocp.node_rows, ocp.cost_terms)
         times = []
         for _ in range(repeats):
+            if cond.toeplitz is not None:  # the same A, B every repeat: time the whole condensing, not the memo
+                cond.toeplitz.memo = None
             t0 = time.thread_time()
             cond.update(data, ocp.x_ref, x0, ocp.u_prev, ocp.node_rows, ocp.cost_terms)
             times.append(time.thread_time() - t0)
