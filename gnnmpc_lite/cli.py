@@ -135,19 +135,27 @@ def cmd_train(args) -> int:
     x, u, y = one_step_samples(ds)
     plant = None if args.plant is None else _matching(plant_from_args(args), ds.x.shape[-2], u.shape[1], ds.dt)
     graph = chain(x.shape[1]) if plant is None else plant.graph
-    model = GNNDynamics.init(graph, u.shape[1], ds.dt, GNNConfig(), seed=args.seed)
+    init = getattr(args, "init", None)
+    if init is None:
+        model = GNNDynamics.init(graph, u.shape[1], ds.dt, GNNConfig(), seed=args.seed)
+    else:
+        model = _init_model(init, ds.x.shape[-2], u.shape[1], ds.dt)
     cfg = TrainConfig(epochs=args.epochs, seed=args.seed, batch_size=args.batch_size, lr=args.lr,
-                      rollout_steps=args.rollout_steps, rollout_weight=args.rollout_weight)
+                      rollout_steps=args.rollout_steps, rollout_weight=args.rollout_weight,
+                      stability_weight=getattr(args, "stability_weight", 0.0),
+                      stability_bound=getattr(args, "stability_bound", 1.0),
+                      time_budget=getattr(args, "time_budget", None))
+    rest = plant.rest_state() if plant is not None else rest_from_data(ds.x)
     # validation split by whole trajectories (the last tenth), so it is not correlated with training
     n_val = max(1, ds.n_traj // 10)
     n_tr = ds.n_traj - n_val
     split = n_tr * ds.steps
     t0 = time.perf_counter()
     hist = fit(model, x[:split], u[:split], y[:split], config=cfg, val=(x[split:], u[split:], y[split:]),
-               trajectories=(ds.x[:n_tr], ds.u[:n_tr]), val_trajectories=(ds.x[n_tr:], ds.u[n_tr:]))
+               trajectories=(ds.x[:n_tr], ds.u[:n_tr]), val_trajectories=(ds.x[n_tr:], ds.u[n_tr:]),
+               normalize=init is None, rest=rest)
     seconds = time.perf_counter() - t0
     x_held, u_held = (ds.x[n_tr:], ds.u[n_tr:]) if held is ds else (held.x, held.u)
-    rest = plant.rest_state() if plant is not None else rest_from_data(ds.x)
     report = stability_report(model, rest, x_held, u_held)
     save_model(args.out, model, report=report)
     rows = zip(hist.epoch, hist.train_loss, hist.val_loss, hist.lr, hist.elapsed)
@@ -165,6 +173,19 @@ def cmd_train(args) -> int:
         print(f"  try {hint}a longer --rollout-steps or another seed; an unstable model can still serve MPC over a "
               "short horizon, but check its open-loop figures first", file=sys.stderr)
     return 0
+
+
+def _init_model(path, n_node: int, nu: int, dt: float):
+    """``train --init``: the GNN model at ``path``, checked against the dataset's nodes, inputs and period."""
+    from .io import load_model
+
+    if not Path(path).is_file():
+        raise FileNotFoundError(f"--init: no such model file: {path}")
+    model = load_model(path)
+    if (model.graph.n_node, model.nu) != (n_node, nu) or not same_period(model.dt, dt):
+        raise ValueError(f"--init {path} has M={model.graph.n_node} nodes, nu={model.nu}, dt={model.dt} s but --data "
+                         f"has M={n_node}, nu={nu}, dt={dt} s")
+    return model
 
 
 def _matching(plant, n_node: int, nu: int, dt: float):
@@ -425,6 +446,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--rollout-steps", type=int, default=1,
                    help="H > 1 adds the H-step rollout loss (backpropagation through the rollout); 1 = one-step only")
     p.add_argument("--rollout-weight", type=float, default=1.0, help="weight of the rollout loss")
+    p.add_argument("--stability-weight", type=float, default=0.0,
+                   help="weight mu of the rest-stability penalty: sum of (|eig| - bound)^2 over the eigenvalues of "
+                        "the linearization at rest outside --stability-bound (gnnmpc_lite.train_stability); 0 = off")
+    p.add_argument("--stability-bound", type=float, default=1.0,
+                   help="radius b of the stability penalty: eigenvalues at rest with modulus above b pay")
+    p.add_argument("--init", type=Path, default=None,
+                   help="continue from this GNN model file (its weights and normalisation) instead of a fresh model "
+                        "(default: fresh weights from --seed)")
+    p.add_argument("--time-budget", type=float, default=None,
+                   help="seconds of training: stop before an epoch that would end past it, keeping the best "
+                        "validation epoch (default: no limit)")
     p.add_argument("--eval", type=Path, default=None,
                    help="held-out dataset for the report's open-loop RMSE (default: the validation trajectories, "
                         "the last tenth of --data)")

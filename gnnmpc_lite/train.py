@@ -7,14 +7,16 @@ The loss is the paper's training objective with a weight per node and state comp
 
     L(\theta) = \frac{1}{S M} \sum_{s=1}^{S} \sum_{i=1}^{M}
         \lVert x^i_{s,+} - F^i_\theta(x_s, u_s) \rVert^2_{O_i} + \lambda \lVert \theta \rVert^2
-        \;[+\, \rho\, L_H(\theta)],
+        \;[+\, \rho\, L_H(\theta)] \;[+\, \mu\, P(\theta)],
 
 over samples :math:`(x_s, u_s, x_{s,+})`, with a diagonal weight :math:`O_i` per node ``i``. By default
 :math:`O_i` is the inverse variance of node ``i``'s *own* one-step increments, so every node is fitted to its
 own scale: on a hanging trunk the node next to the base moves ~14x less than the tip, and a weight pooled over
 nodes fits it to ~half its own scale, which leaves spurious slow modes in the linearization (issue 14).
 The paper's pooled weight is still available as ``weight`` of shape ``(6,)``. The optional rollout term
-:math:`\rho L_H` (:mod:`gnnmpc_lite.train_rollout`) charges errors that grow over ``H`` steps.
+:math:`\rho L_H` (:mod:`gnnmpc_lite.train_rollout`) charges errors that grow over ``H`` steps; the optional
+stability term :math:`\mu P` (:mod:`gnnmpc_lite.train_stability`, ``stability_weight``) charges the eigenvalues of
+the rest linearization outside the radius ``stability_bound``.
 The :math:`\ell_2` penalty is on the weight matrices. Gradients flow back through ``F``: integration ->
 node MLP :math:`\phi` -> sum aggregation -> edge MLP :math:`\psi`.
 """
@@ -29,6 +31,7 @@ import numpy as np
 from ._checks import as_float_array
 from .gnn import NX, GNNDynamics, Normalization
 from .train_rollout import Windows, gather_windows, rollout_loss_and_grads
+from .train_stability import rest_penalty_and_grads
 
 __all__ = ["TrainConfig", "History", "fit", "loss_and_grads", "fit_normalization", "node_weights", "train_loop"]
 
@@ -67,6 +70,15 @@ class TrainConfig:
     rollout_batch : int or None
         Windows per minibatch (one rollout minibatch per one-step minibatch); default
         ``max(1, batch_size // rollout_steps)``, so the rollout term costs about as much as the one-step term.
+    stability_weight : float
+        :math:`\\mu \\ge 0`, the weight of the rest-stability penalty :math:`P`
+        (:func:`gnnmpc_lite.train_stability.rest_penalty_and_grads`, ``fit(rest=...)`` then required); ``0``
+        (default) leaves it off.
+    stability_bound : float
+        :math:`b > 0`: eigenvalues of the rest linearization with modulus above ``b`` pay (default 1).
+    time_budget : float or None
+        Seconds of training: the loop stops before an epoch that would end past the budget (its duration
+        predicted by the longest epoch so far) and keeps the best validation epoch; ``None`` (default): no limit.
     """
 
     epochs: int = 100
@@ -82,6 +94,9 @@ class TrainConfig:
     rollout_steps: int = 1
     rollout_weight: float = 1.0
     rollout_batch: int | None = None
+    stability_weight: float = 0.0
+    stability_bound: float = 1.0
+    time_budget: float | None = None
 
     def __post_init__(self):
         for name in ("epochs", "batch_size", "patience", "stop_patience", "rollout_steps", "rollout_batch"):
@@ -98,6 +113,12 @@ class TrainConfig:
             raise ValueError(f"`val_fraction` must lie in [0, 1), got {self.val_fraction}")
         if not (np.isfinite(self.rollout_weight) and self.rollout_weight >= 0):
             raise ValueError(f"`rollout_weight` must be a finite float >= 0, got {self.rollout_weight!r}")
+        if not (np.isfinite(self.stability_weight) and self.stability_weight >= 0):
+            raise ValueError(f"`stability_weight` must be a finite float >= 0, got {self.stability_weight!r}")
+        if not (np.isfinite(self.stability_bound) and self.stability_bound > 0):
+            raise ValueError(f"`stability_bound` must be a finite radius > 0, got {self.stability_bound!r}")
+        if self.time_budget is not None and not (np.isfinite(self.time_budget) and self.time_budget > 0):
+            raise ValueError(f"`time_budget` must be None or a finite number of seconds > 0, got {self.time_budget!r}")
 
     @property
     def windows_per_batch(self) -> int:
@@ -243,7 +264,7 @@ class _Adam:
 
 
 def fit(model: GNNDynamics, x, u, x_next, *, config: TrainConfig | None = None, val=None, weight=None,
-        normalize: bool = True, log=print, trajectories=None, val_trajectories=None) -> History:
+        normalize: bool = True, log=print, trajectories=None, val_trajectories=None, rest=None) -> History:
     r"""Train ``model`` in place on one-step samples :math:`(x_s, u_s, x_{s,+})` [and rollout windows].
 
     Parameters
@@ -270,6 +291,10 @@ def fit(model: GNNDynamics, x, u, x_next, *, config: TrainConfig | None = None, 
     val_trajectories : tuple of (x, u), optional
         Validation trajectories: the validation loss then adds :math:`\rho L_H` over their windows (starts every
         ``H`` steps), so the best epoch is chosen on the objective trained. Otherwise it is the one-step loss.
+    rest : array_like, shape (M, 6), optional
+        The rest state of the stability penalty (required when ``config.stability_weight > 0``), e.g.
+        ``plant.rest_state()`` or :func:`gnnmpc_lite.stability.rest_from_data`; the validation objective then adds
+        :math:`\mu P` too.
 
     Returns
     -------
@@ -305,12 +330,18 @@ def fit(model: GNNDynamics, x, u, x_next, *, config: TrainConfig | None = None, 
     weight = node_weights(x, x_next) if weight is None else _check_weight(weight, model.graph.n_node)
     if normalize:
         model.norm = fit_normalization(model, x, u, x_next)
-    rho = config.rollout_weight
+    rho, mu = config.rollout_weight, config.stability_weight
+    if mu:
+        if rest is None:
+            raise ValueError(f"`rest` (M, 6) is required with stability_weight={mu}")
+        rest = as_float_array(rest, "rest", (model.graph.n_node, NX))
 
     def val_objective():
         loss = _batched_loss(model, xv, uv, yv, weight)
         if val_roll is not None and rho:
             loss += rho * val_roll.loss(model, weight, val_roll.starts[::h])
+        if mu:
+            loss += mu * rest_penalty_and_grads(model, rest, config.stability_bound, need_grads=False)[0]
         return loss
 
     def batch_loss(b):
@@ -320,6 +351,10 @@ def fit(model: GNNDynamics, x, u, x_next, *, config: TrainConfig | None = None, 
             r_loss, r_grads = rollout_loss_and_grads(model, *gather_windows(roll.x, roll.u, pick, h), weight)
             loss += rho * r_loss
             grads = [g + rho * rg for g, rg in zip(grads, r_grads)]
+        if mu:
+            s_loss, s_grads, _ = rest_penalty_and_grads(model, rest, config.stability_bound)
+            loss += mu * s_loss
+            grads = [g + mu * sg for g, sg in zip(grads, s_grads)]
         return loss, grads
 
     return train_loop(model.psi.params + model.phi.params, batch_loss, val_objective, x.shape[0], config, rng,
@@ -351,7 +386,7 @@ def train_loop(params, batch_loss, val_loss_fn, n_samples: int, config: TrainCon
     opt = _Adam(params, config.lr)
     hist = History(initial_val_loss=val_loss_fn())
     best, best_params, since_best, since_lr = np.inf, [p.copy() for p in params], 0, 0
-    t0 = time.perf_counter()
+    t0, longest = time.perf_counter(), 0.0
     for epoch in range(1, config.epochs + 1):
         order = rng.permutation(n_samples)
         total = 0.0
@@ -368,9 +403,10 @@ def train_loop(params, batch_loss, val_loss_fn, n_samples: int, config: TrainCon
         hist.val_loss.append(val_loss)
         hist.lr.append(opt.lr)
         hist.elapsed.append(time.perf_counter() - t0)
+        longest = max(longest, hist.elapsed[-1] - (hist.elapsed[-2] if epoch > 1 else 0.0))
         if log is not None:
             log(f"epoch {epoch:4d}  train {total / n_samples:.4e}  val {val_loss:.4e}  lr {opt.lr:.1e}  "
-                f"{hist.elapsed[-1]:7.1f} s")
+                f"{hist.elapsed[-1]:7.1f} s{_eta(hist, config)}")
         if not np.isfinite(val_loss):
             hist.stopped = f"non-finite validation loss at epoch {epoch}; kept the best epoch's parameters"
             if log is not None:
@@ -386,11 +422,29 @@ def train_loop(params, batch_loss, val_loss_fn, n_samples: int, config: TrainCon
                 opt.lr, since_lr = max(opt.lr * config.lr_factor, config.min_lr), 0
             if since_best >= config.stop_patience:
                 break
+        if config.time_budget is not None and epoch < config.epochs and hist.elapsed[-1] + longest > config.time_budget:
+            hist.stopped = (f"time budget of {config.time_budget:g} s: epoch {epoch + 1} would end past it; kept the "
+                            f"best epoch {hist.best_epoch}")
+            if log is not None:
+                log(f"stopped: {hist.stopped}")
+            break
     for p, b in zip(params, best_params):
         p[...] = b
     if changed is not None:
         changed()
     return hist
+
+
+def _eta(hist: History, config: TrainConfig) -> str:
+    """``"  ETA ... s"``: the remaining epochs at the mean epoch time so far, capped by the time budget (an upper
+    bound: early stopping may end sooner)."""
+    done = hist.epoch[-1]
+    if done >= config.epochs:
+        return ""
+    left = (config.epochs - done) * hist.elapsed[-1] / done
+    if config.time_budget is not None:
+        left = min(left, max(config.time_budget - hist.elapsed[-1], 0.0))
+    return f"  ETA <= {left:.0f} s"
 
 
 def _batched_loss(model, x, u, y, weight, batch: int = 4096) -> float:
