@@ -1,4 +1,4 @@
-"""Command line: ``gnnmpc-lite track | bench | collect | train | evaluate | docs``.
+"""Command line: ``gnnmpc-lite track | bench | collect | train | evaluate | report | docs``.
 
 Inputs default to the files shipped in ``data/`` of the source checkout the package was installed from
 (``pip install -e .``); outputs never do: ``collect`` and ``train`` write into the working directory unless
@@ -100,15 +100,29 @@ def cmd_collect(args) -> int:
     if args.n_traj < 1:
         raise ValueError(f"`--n-traj` must be >= 1, got {args.n_traj}")
     _own_output(args, OUT_TRAIN)
-    sim = plant_from_args(args)
-    signal = excitation_signal(args.kind, sim.dt, sim.u_min, sim.u_max)
+    free_decay = getattr(args, "free_decay", False)
+    if free_decay:
+        sim, signal, kind = _free_decay_plant(args)
+    else:
+        sim = plant_from_args(args)
+        signal, kind = excitation_signal(args.kind, sim.dt, sim.u_min, sim.u_max), args.kind
     steps = int(round(seconds / sim.dt))
     t0 = time.perf_counter()
     ds = collect(sim, signal, args.out, n_traj=args.n_traj, steps=steps, seed=args.seed,
-                 meta={"kind": args.kind, "plant": str(args.plant) if args.plant else "TrunkSim()"},
+                 meta={"kind": kind, "plant": str(args.plant) if args.plant else "TrunkSim()"},
                  progress=_progress_bar)
     print(f"{args.out}: {ds.n_traj} trajectories x {ds.steps} steps, {time.perf_counter() - t0:.1f} s")
     return 0
+
+
+def _free_decay_plant(args):
+    """``collect --free-decay``: the plant with ``reset_perturbation = --perturbation`` (every joint turned from
+    rest by a random rotation, N(0, p^2 / n_joint) rad per component, zero velocity) and a zero input signal."""
+    p = float(args.perturbation)
+    if not (np.isfinite(p) and 0 < p <= 1.0):
+        raise ValueError(f"`--perturbation` must be a joint angle in (0, 1] rad, got {args.perturbation}")
+    sim = plant_from_args(args, reset_perturbation=p)
+    return sim, lambda n, rng: np.zeros((n, sim.nu)), f"free_decay (perturbation {p:g} rad, zero input)"
 
 
 def cmd_train(args) -> int:
@@ -213,14 +227,69 @@ def cmd_evaluate(args) -> int:
             _matching(plant_from_args(args), model.n_node, model.nu, model.dt)
     if not Path(args.data).is_file():
         raise FileNotFoundError(f"--data: no such file: {args.data}")
+    paper = _is_trunk_data(_load_dataset(args.data))  # the paper's figures belong to the trunk only
     rows, t0 = [], time.perf_counter()
     for i, path in enumerate(paths):  # one model at a time, so the user sees progress
         sys.stderr.write(f"[{i + 1}/{len(paths)}] {Path(path).name}: open-loop windows ... ")
         sys.stderr.flush()
         rows += table_one([path], args.data)
         sys.stderr.write(f"done ({time.perf_counter() - t0:.0f} s)\n")
-    print(format_table(rows))
+    print(format_table(rows, paper=paper))
+    if not paper:
+        print(f"(no paper column: {Path(args.data).name} was not collected on the trunk of the paper's Table I)",
+              file=sys.stderr)
     return 0
+
+
+def _is_trunk_data(ds) -> bool:
+    """Whether a dataset was collected on the built-in trunk (the robot of the paper's Table I column)."""
+    plant = str(ds.meta.get("plant", ""))
+    return plant == "TrunkSim()" or Path(plant).name == "trunk.json"
+
+
+def cmd_report(args) -> int:
+    from .io import load_model, load_report, save_model
+    from .stability import rest_from_data, stability_report
+
+    path = Path(args.model)
+    if not path.is_file():
+        raise FileNotFoundError(f"MODEL: no such model file: {path}")
+    model = load_model(path)  # a GNN model (the report linearizes it)
+    store = not args.no_store
+    if store:
+        check_output_path(path, own=MODEL_FILE)
+        if _inside(path, DATA) and not args.force:
+            raise ValueError(f"{path} is a shipped file in the checkout's data/; pass --no-store to print its report "
+                             "only, or --force to replace the report stored in it")
+    ds = _load_dataset(args.data)
+    if (ds.x.shape[-2], ds.u.shape[-1]) != (model.graph.n_node, model.nu) or not same_period(ds.dt, model.dt):
+        raise ValueError(f"--data {args.data} has M={ds.x.shape[-2]} nodes, nu={ds.u.shape[-1]}, dt={ds.dt} s but "
+                         f"{path} has M={model.graph.n_node}, nu={model.nu}, dt={model.dt} s")
+    plant = None if args.plant is None else _matching(plant_from_args(args), model.graph.n_node, model.nu, model.dt)
+    rest = plant.rest_state() if plant is not None else rest_from_data(ds.x)
+    t0 = time.perf_counter()
+    report = stability_report(model, rest, ds.x, ds.u, max_states=args.max_states)
+    where = f"rest of {Path(args.plant).name}" if plant is not None else "rest from the data's initial states"
+    print(f"{path.name} on {Path(args.data).name} ({ds.n_traj} trajectories; {where}; {time.perf_counter() - t0:.1f} s):")
+    for line in report.lines():
+        print(f"  {line}", file=sys.stderr if line.startswith("WARNING") else sys.stdout)
+    if store:
+        old = None
+        try:
+            old = load_report(path)
+        except ValueError:
+            pass
+        save_model(path, model, report=report)  # atomic: a temporary file renamed over the model
+        print(f"stored in {path}" + ("" if old is None else " (replacing the report it held)"))
+    return 0
+
+
+def _inside(path, folder) -> bool:
+    try:
+        Path(path).resolve().relative_to(Path(folder).resolve())
+    except ValueError:
+        return False
+    return True
 
 
 def benchmark_names() -> dict:
@@ -385,6 +454,10 @@ DESCRIPTIONS = {
              "stopping), write the model and its training history, then print and store its stability report.",
     "evaluate": "Open-loop end-effector RMSE over 1 s windows of a held-out dataset (the paper's Table I): every "
                 "shipped model beside the paper's figures, or one --model.",
+    "report": "Stability report of a trained GNN model (gnnmpc_lite.stability): the spectral radius of its "
+              "linearization at rest (zero input) and along the --data states, and its open-loop end-effector RMSE "
+              "over 0.5 s and 1 s windows of --data. Printed, and stored in the model file (atomically) unless "
+              "--no-store.",
     "docs": "Execute the notebooks (full runs unless --fast) and write them with their figures into docs/notebooks/ "
             "as markdown + PNGs, with a table of each one's run time (docs/notebooks/README.md).",
 }
@@ -433,6 +506,13 @@ def build_parser() -> argparse.ArgumentParser:
                    help="input excitation (mixed: drawn per trajectory)")
     p.add_argument("--seed", type=int, default=TRAIN_SEED, help="seed of the first trajectory (one per trajectory)")
     p.add_argument("--plant", type=Path, default=None, help=PLANT_HELP)
+    p.add_argument("--free-decay", action="store_true",
+                   help="free decay instead of excitation: each trajectory starts at the rest pose with every joint "
+                        "turned by a random rotation (--perturbation) and runs with zero input; --kind is ignored "
+                        "(default: off)")
+    p.add_argument("--perturbation", type=float, default=0.1,
+                   help="with --free-decay: rad of joint angle, N(0, p^2 / n_joint) per rotation-vector component "
+                        "(the plant's reset_perturbation)")
     p.set_defaults(func=cmd_collect)
 
     p = add("train", "train the GNN on a dataset (one line per epoch), then print and store its stability report")
@@ -470,6 +550,21 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--data", type=Path, default=DEFAULT_EVAL, help="held-out dataset (windows of 1 s)")
     p.add_argument("--plant", type=Path, default=None, help=PLANT_HELP)
     p.set_defaults(func=cmd_evaluate)
+
+    p = add("report", "stability report and open-loop errors of a trained GNN model, stored in the model file")
+    p.add_argument("model", type=Path, metavar="MODEL", help="GNN model file (.npz) (default: none, required)")
+    p.add_argument("--data", type=Path, required=True,
+                   help="held-out dataset for the radii along the data and the open-loop RMSE (default: none, "
+                        "required)")
+    p.add_argument("--plant", type=Path, default=None,
+                   help="plant description JSON whose rest_state() is linearized (default: the rest pose from the "
+                        "data's initial states, velocity 0)")
+    p.add_argument("--max-states", type=int, default=200, help="validation states linearized for the radii")
+    p.add_argument("--no-store", action="store_true",
+                   help="print only; do not store the report in MODEL (default: stored, atomically)")
+    p.add_argument("--force", action="store_true",
+                   help="store the report in a shipped model file in the checkout's data/ (default: refused)")
+    p.set_defaults(func=cmd_report)
 
     p = add("docs", "render the notebooks with their figures into docs/notebooks/")
     notebook_docs.add_arguments(p)

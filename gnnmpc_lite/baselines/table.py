@@ -53,14 +53,15 @@ def table_one(model_paths, data_path, window_s: float = 1.0) -> list[dict]:
     return rows
 
 
-def format_table(rows) -> str:
-    """Table I as text (one row per file, the file name first), with the paper's hardware figures beside ours."""
-    out = [f"{'file':<22}{'model':<30}{'windows':>8}{'EE RMSE 1 s [mm]':>20}{'paper [mm]':>16}"]
+def format_table(rows, paper: bool = True) -> str:
+    """Table I as text (one row per file, the file name first), with the paper's hardware figures beside ours
+    (``paper=False``: without that column, for a robot other than the trunk)."""
+    out = [f"{'file':<22}{'model':<30}{'windows':>8}{'EE RMSE 1 s [mm]':>20}" + (f"{'paper [mm]':>16}" if paper else "")]
     for r in rows:
         p = r["paper"]
-        paper = "-" if p is None else (f"{p[0]:.2f}" + ("" if p[1] is None else f" +- {p[1]:.2f}"))
+        col = "-" if p is None else (f"{p[0]:.2f}" + ("" if p[1] is None else f" +- {p[1]:.2f}"))
         out.append(f"{r['file']:<22}{r['label']:<30}{r['windows']:>8}{r['mean_mm']:>12.2f} +- {r['std_mm']:<5.2f}"
-                   f"{paper:>16}")
+                   + (f"{col:>16}" if paper else "").rstrip())
     return "\n".join(out)
 
 
