@@ -1,113 +1,93 @@
-"""The shipped ASL trunk model: recipe for ``data/asl_trunk_gnn.npz``.
+"""The CLI recipe for a new robot, timed step by step (default: the ASL trunk): collect, train, report, track.
 
-Run ``python -m benchmarks.asl_training --train PATH --src MODEL [--out MODEL]`` (``--out`` defaults to the
-working directory; give ``data/asl_trunk_gnn.npz`` to replace the shipped model). Steps:
+Nothing here but ``gnnmpc-lite`` commands (the sequence of docs/training.md, "Training on a new robot"), run in
+order with their wall times; every output goes into ``--work`` (default ``asl_recipe/`` in the working directory),
+never into the checkout's ``data/``. Steps:
 
-1. ``--train``: the 30 x 10 s mixed-excitation training set (``gnnmpc-lite collect --plant data/plants/asl_trunk.json
-   --n-traj 30 --seconds 10``, seeds 0-29; not shipped). Trajectories 0-26 train, 27-29 validate.
-2. Near-rest free decay, collected here if ``--rest`` does not exist: 20 x 3 s from the rest pose with every ball
-   joint turned by a random rotation vector (``MujocoPlant.reset(perturbation=0.1)``: N(0, 0.1^2 / n_joint) per
-   component), zero velocity, zero input, seeds 20000-20019 (disjoint from training 0-29 and held-out 10000-10001);
-   trajectories 0-17 train, 18-19 validate. The simulator's own damped decay, nothing else.
-3. ``--src``: the starting model (the per-node weight + ``--rollout-steps 10`` model, 40 epochs from scratch).
-4. Fine-tuning stages (``STAGES``), normalisation kept, per-node loss weights of the excited training split. Each
-   stage: one-step loss on the excited samples plus ``rep`` copies of the near-rest samples; rollout loss over
-   ``H`` steps on the near-rest trajectories (``mix=0``) or on those and the excited trajectories cut into
-   250-step segments (``mix=250``); best epoch by the validation objective.
-5. The stability report on ``data/asl_trunk_eval.npz`` (the held-out set, never used above) stored in the model.
+1. ``collect --plant P --n-traj 30 --seconds 10`` (seeds 0-29): the training set;
+2. ``collect --plant P --n-traj 2 --seconds 10 --seed 10000``: the held-out set (skipped with ``--eval FILE``);
+3. ``train --plant P --rollout-steps 10 --epochs 40 --stability-weight 1000 --time-budget ...``: one run, the
+   rest-stability penalty on (``gnnmpc_lite.train_stability``);
+4. ``report MODEL --plant P --data EVAL``: spectral radii and open-loop errors, stored in the model;
+5. ``track --plant P --model MODEL --radius-mm R --seconds 10``: the closed-loop circle, with its plot.
+
+``python -m benchmarks.asl_training --plant data/plants/trunk.json --radius-mm 40 --work trunk_recipe`` runs it on
+our own trunk. ``--quick`` shrinks every step to a smoke test (2 x 1 s, 1 epoch, 1 s of tracking).
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import time
 from pathlib import Path
 
-import numpy as np
+from gnnmpc_lite.cli import HelpFormatter, main as cli
+from gnnmpc_lite.data import DATA_DIR
+from gnnmpc_lite.io import load_report
+from gnnmpc_lite.tracking import dgemm_gflops
 
-ROOT = Path(__file__).resolve().parents[1]
-
-from gnnmpc_lite import TrainConfig, fit, save_model
-from gnnmpc_lite.data import collect, load_dataset
-from gnnmpc_lite.cli import HelpFormatter
-from gnnmpc_lite.io import load_model
-from gnnmpc_lite.outputs import MODEL_FILE, check_output_path
-from gnnmpc_lite.stability import rest_from_data, stability_report
-from gnnmpc_lite.train import node_weights
-
-#: (rep, H, rho, epochs, lr, mix) per fine-tuning stage
-STAGES = (
-    (6, 50, 2.0, 10, 2.5e-4, 0),   # stabilise at rest: near-rest rollouts only, 0.5 s horizon
-    (6, 50, 1.0, 8, 1.0e-4, 0),    # the same, lighter
-    (12, 30, 1.0, 10, 1.0e-4, 250),  # regain accuracy: rollouts on near-rest and excited segments
-)
+ASL = DATA_DIR / "plants" / "asl_trunk.json"
 
 
-def collect_rest(path, perturbation: float = 0.1, n_traj: int = 20, steps: int = 300, seed: int = 20000):
-    """Near-rest free-decay trajectories of the ASL trunk (zero input from a perturbed rest pose)."""
-    from gnnmpc_lite.sim.description import load_plant
-
-    plant = load_plant(ROOT / "data" / "plants" / "asl_trunk.json")
-    plant.reset_perturbation = perturbation
-    return collect(plant, lambda n, rng: np.zeros((n, plant.nu)), path, n_traj=n_traj, steps=steps, seed=seed,
-                   meta={"kind": f"rest+perturbation {perturbation} rad, zero input", "plant": "asl_trunk.json"},
-                   progress=lambda d, t, e: print(f"rest {d}/{t} eta {e:.0f} s", flush=True))
-
-
-def _flat(z):
-    return z.reshape((-1,) + z.shape[2:])
-
-
-def _segments(x, u, length):
-    k = u.shape[1] // length
-    return (np.concatenate([x[:, i * length:(i + 1) * length + 1] for i in range(k)]),
-            np.concatenate([u[:, i * length:(i + 1) * length] for i in range(k)]))
-
-
-def finetune(model, ds, rs, rep: int, horizon: int, rho: float, epochs: int, lr: float, mix: int, seed: int = 2):
-    """One fine-tuning stage (see the module docstring); trains ``model`` in place, returns the History."""
-    tr, va = slice(0, ds.n_traj - 3), slice(ds.n_traj - 3, None)
-    rtr, rva = slice(0, rs.n_traj - 2), slice(rs.n_traj - 2, None)
-    x = np.concatenate([_flat(ds.x[tr, :-1])] + [_flat(rs.x[rtr, :-1])] * rep)
-    u = np.concatenate([_flat(ds.u[tr])] + [_flat(rs.u[rtr])] * rep)
-    y = np.concatenate([_flat(ds.x[tr, 1:])] + [_flat(rs.x[rtr, 1:])] * rep)
-    val = (np.concatenate([_flat(ds.x[va, :-1]), _flat(rs.x[rva, :-1])]),
-           np.concatenate([_flat(ds.u[va]), _flat(rs.u[rva])]),
-           np.concatenate([_flat(ds.x[va, 1:]), _flat(rs.x[rva, 1:])]))
-    traj, vtraj = (rs.x[rtr], rs.u[rtr]), (rs.x[rva], rs.u[rva])
-    if mix:
-        ex, exv = _segments(ds.x[tr], ds.u[tr], mix), _segments(ds.x[va], ds.u[va], mix)
-        traj = (np.concatenate([ex[0]] + [rs.x[rtr, :mix + 1]] * rep), np.concatenate([ex[1]] + [rs.u[rtr, :mix]] * rep))
-        vtraj = (np.concatenate([exv[0], rs.x[rva, :mix + 1]]), np.concatenate([exv[1], rs.u[rva, :mix]]))
-    weight = node_weights(_flat(ds.x[tr, :-1]), _flat(ds.x[tr, 1:]))
-    cfg = TrainConfig(epochs=epochs, rollout_steps=horizon, rollout_weight=rho, lr=lr, seed=seed)
-    return fit(model, x, u, y, val=val, weight=weight, normalize=False, config=cfg, trajectories=traj,
-               val_trajectories=vtraj, log=lambda s: print(s, flush=True))
+def commands(a) -> list:
+    """The ``gnnmpc-lite`` argument lists of the recipe, in order (``(name, argv)`` pairs)."""
+    w, p = Path(a.work), str(a.plant)
+    train, model = str(w / "train.npz"), str(w / "model.npz")
+    ev = str(a.eval) if a.eval is not None else str(w / "eval.npz")
+    n, sec, epochs, track_s = (2, 1, 1, 1) if a.quick else (a.n_traj, a.seconds, a.epochs, 10)
+    steps = [("collect", ["collect", "--plant", p, "--n-traj", str(n), "--seconds", str(sec), "--out", train])]
+    if a.eval is None:
+        steps.append(("collect held-out", ["collect", "--plant", p, "--n-traj", "2", "--seconds", str(10 if not
+                                           a.quick else 1), "--seed", "10000", "--out", ev]))
+    steps += [
+        ("train", ["train", "--plant", p, "--data", train, "--rollout-steps", str(a.rollout_steps), "--epochs",
+                   str(epochs), "--stability-weight", str(a.stability_weight), "--time-budget", str(a.time_budget),
+                   "--eval", ev, "--out", model]),
+        ("report", ["report", model, "--plant", p, "--data", ev]),
+        ("track", ["track", "--plant", p, "--model", model, "--radius-mm", str(a.radius_mm), "--seconds",
+                   str(track_s), "--json", str(w / "circle.json"), "--plot", str(w / "circle.png")]),
+    ]
+    return steps
 
 
-def main(argv=None) -> None:
+def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0], formatter_class=HelpFormatter)
-    ap.add_argument("--train", required=True,
-                    help="the 30 x 10 s ASL training set (.npz from `gnnmpc-lite collect`) (default: none, required)")
-    ap.add_argument("--rest", default="asl_rest.npz", help="near-rest decay set; collected here if missing")
-    ap.add_argument("--src", required=True,
-                    help="starting model (.npz), the rollout-steps 10 ASL model (default: none, required)")
-    ap.add_argument("--out", type=Path, default=Path("asl_trunk_gnn.npz"),
-                    help="where the model is written (data/asl_trunk_gnn.npz replaces the shipped one)")
+    ap.add_argument("--plant", type=Path, default=ASL, help="plant description JSON")
+    ap.add_argument("--work", type=Path, default=Path("asl_recipe"), help="folder of every output")
+    ap.add_argument("--eval", type=Path, default=None,
+                    help="held-out dataset (default: collected into --work, 2 x 10 s, seeds 10000-10001)")
+    ap.add_argument("--n-traj", type=int, default=30, help="training trajectories")
+    ap.add_argument("--seconds", type=float, default=10.0, help="seconds per training trajectory")
+    ap.add_argument("--epochs", type=int, default=40, help="maximum training epochs")
+    ap.add_argument("--rollout-steps", type=int, default=10, help="H of the rollout loss")
+    ap.add_argument("--stability-weight", type=float, default=1000.0, help="mu of the rest-stability penalty")
+    ap.add_argument("--time-budget", type=float, default=900.0, help="seconds of training at most")
+    ap.add_argument("--radius-mm", type=float, default=20.0, help="circle radius of the tracking step (mm)")
+    ap.add_argument("--quick", action="store_true", help="smoke test: tiny data, 1 epoch, 1 s of tracking")
     a = ap.parse_args(argv)
-    check_output_path(a.out, own=MODEL_FILE)
-    ds = load_dataset(a.train)
-    rs = load_dataset(a.rest) if Path(a.rest).exists() else collect_rest(a.rest)
-    ev = load_dataset(ROOT / "data" / "asl_trunk_eval.npz")
-    model = load_model(a.src)
-    for i, (rep, horizon, rho, epochs, lr, mix) in enumerate(STAGES, 1):
-        print(f"stage {i}: rest x{rep}, H = {horizon}, rho = {rho}, {epochs} epochs, lr {lr}, mix {mix}", flush=True)
-        hist = finetune(model, ds, rs, rep, horizon, rho, epochs, lr, mix)
-        rep_i = stability_report(model, rest_from_data(ev.x), ev.x, ev.u)
-        print(f"stage {i}: best epoch {hist.best_epoch}; " + "; ".join(rep_i.lines()), flush=True)
-    report = stability_report(model, rest_from_data(ev.x), ev.x, ev.u)
-    save_model(a.out, model, report=report)
-    print("\n".join(report.lines()))
+    gflops = dgemm_gflops()
+    times = []
+    for name, argv_i in commands(a):
+        print(f"$ gnnmpc-lite {' '.join(argv_i)}", flush=True)
+        t0 = time.perf_counter()
+        code = cli(argv_i)
+        times.append((name, time.perf_counter() - t0))
+        if code:
+            print(f"step {name!r} failed with exit code {code}")
+            return code
+    rep = load_report(Path(a.work) / "model.npz")
+    circle = json.loads((Path(a.work) / "circle.json").read_text())
+    print(f"\nsingle-thread dgemm {gflops:.1f} GFLOP/s (at the start)")
+    for name, sec in times:
+        print(f"  {name:<18}{sec:8.0f} s")
+    print(f"  {'total':<18}{sum(s for _, s in times):8.0f} s")
+    rmse = dict(zip(rep.horizons_s, rep.rmse_mean_mm))
+    print(f"rho at rest {rep.rho_rest:.5f} ({rep.n_unstable_rest} above 1 + {rep.tol:g}); EE RMSE 1 s mean "
+          f"{rmse.get(1.0, float('nan')):.2f} mm; {a.radius_mm:g} mm circle mean {circle['mean_error_mm']:.2f} mm, "
+          f"max {circle['max_error_mm']:.2f} mm")
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(main())
