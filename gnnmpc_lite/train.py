@@ -336,13 +336,19 @@ def fit(model: GNNDynamics, x, u, x_next, *, config: TrainConfig | None = None, 
             raise ValueError(f"`rest` (M, 6) is required with stability_weight={mu}")
         rest = as_float_array(rest, "rest", (model.graph.n_node, NX))
 
+    rest_rho = [float("nan")]  # the spectral radius at rest after the last epoch, shown in its log line
+
     def val_objective():
         loss = _batched_loss(model, xv, uv, yv, weight)
         if val_roll is not None and rho:
             loss += rho * val_roll.loss(model, weight, val_roll.starts[::h])
         if mu:
-            loss += mu * rest_penalty_and_grads(model, rest, config.stability_bound, need_grads=False)[0]
+            penalty, _, rest_rho[0] = rest_penalty_and_grads(model, rest, config.stability_bound, need_grads=False)
+            loss += mu * penalty
         return loss
+
+    def log_line(line):
+        log(line + (f"  rho at rest {rest_rho[0]:.5f}" if mu and line.startswith("epoch") else ""))
 
     def batch_loss(b):
         loss, grads = loss_and_grads(model, x[b], u[b], x_next[b], weight, config.l2)
@@ -358,7 +364,7 @@ def fit(model: GNNDynamics, x, u, x_next, *, config: TrainConfig | None = None, 
         return loss, grads
 
     return train_loop(model.psi.params + model.phi.params, batch_loss, val_objective, x.shape[0], config, rng,
-                      log=log, changed=model.params_changed)
+                      log=None if log is None else log_line, changed=model.params_changed)
 
 
 def train_loop(params, batch_loss, val_loss_fn, n_samples: int, config: TrainConfig, rng, *, log=print,

@@ -340,6 +340,9 @@ def load_plant(path, **plant_kwargs):
         The ``.json`` plant description.
     **plant_kwargs
         Constructor options of the plant (``noise_std``, ``delay_steps``, ``seed``, ``strict``, ...).
+        ``reset_perturbation=p`` (rad, default 0) makes every ``reset()`` start from the rest pose with each ball,
+        hinge and slide joint moved by a random rotation (rotation-vector components N(0, p^2 / n_joint)), zero
+        velocity: the starting states of ``gnnmpc-lite collect --free-decay --perturbation p``.
 
     Returns
     -------
