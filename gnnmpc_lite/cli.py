@@ -252,6 +252,8 @@ def cmd_report(args) -> int:
     from .stability import rest_from_data, stability_report
 
     path = Path(args.model)
+    if args.max_states < 1:
+        raise ValueError(f"`--max-states` must be >= 1, got {args.max_states}")
     if not path.is_file():
         raise FileNotFoundError(f"MODEL: no such model file: {path}")
     model = load_model(path)  # a GNN model (the report linearizes it)
