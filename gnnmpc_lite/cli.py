@@ -184,6 +184,8 @@ def cmd_train(args) -> int:
         print(f"  {line}", file=sys.stderr if line.startswith("WARNING") else sys.stdout)
     if report.unstable:
         hint = "--rollout-steps 10, " if args.rollout_steps == 1 else "more data near rest, "
+        if not cfg.stability_weight:
+            hint += "--stability-weight 1000 (a penalty on the eigenvalues at rest outside the unit circle), "
         print(f"  try {hint}a longer --rollout-steps or another seed; an unstable model can still serve MPC over a "
               "short horizon, but check its open-loop figures first", file=sys.stderr)
     return 0
