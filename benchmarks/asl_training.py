@@ -6,8 +6,10 @@ never into the checkout's ``data/``. Steps:
 
 1. ``collect --plant P --n-traj 30 --seconds 10`` (seeds 0-29): the training set;
 2. ``collect --plant P --n-traj 2 --seconds 10 --seed 10000``: the held-out set (skipped with ``--eval FILE``);
-3. ``train --plant P --rollout-steps 10 --epochs 40 --stability-weight 1000 --time-budget ...``: one run, the
+3. ``train --plant P --rollout-steps 10 --epochs 40 --stability-weight 1000 --time-budget 900``: the
    rest-stability penalty on (``gnnmpc_lite.train_stability``);
+   then ``train --init FIRST --lr 3e-4 --epochs 20 --time-budget 360`` (the same options): a second run at a
+   lower step size from the first model (``--finetune-epochs 0`` skips it);
 4. ``report MODEL --plant P --data EVAL``: spectral radii and open-loop errors, stored in the model;
 5. ``track --plant P --model MODEL --radius-mm R --seconds 10``: the closed-loop circle, with its plot.
 
@@ -22,7 +24,8 @@ import json
 import time
 from pathlib import Path
 
-from gnnmpc_lite.cli import HelpFormatter, main as cli
+from gnnmpc_lite.cli import HelpFormatter
+from gnnmpc_lite.cli import main as cli
 from gnnmpc_lite.data import DATA_DIR
 from gnnmpc_lite.io import load_report
 from gnnmpc_lite.tracking import dgemm_gflops
@@ -35,15 +38,21 @@ def commands(a) -> list:
     w, p = Path(a.work), str(a.plant)
     train, model = str(w / "train.npz"), str(w / "model.npz")
     ev = str(a.eval) if a.eval is not None else str(w / "eval.npz")
-    n, sec, epochs, track_s = (2, 1, 1, 1) if a.quick else (a.n_traj, a.seconds, a.epochs, 10)
+    n, sec, epochs, track_s = (2, 1, 1, 1) if a.quick else (a.n_traj, a.seconds, a.epochs, a.track_seconds)
     steps = [("collect", ["collect", "--plant", p, "--n-traj", str(n), "--seconds", str(sec), "--out", train])]
     if a.eval is None:
         steps.append(("collect held-out", ["collect", "--plant", p, "--n-traj", "2", "--seconds", str(10 if not
                                            a.quick else 1), "--seed", "10000", "--out", ev]))
+    first = str(w / "model_first.npz") if a.finetune_epochs else model
+    steps.append(("train", ["train", "--plant", p, "--data", train, "--rollout-steps", str(a.rollout_steps),
+                            "--epochs", str(epochs), "--stability-weight", str(a.stability_weight), "--time-budget",
+                            str(a.time_budget), "--eval", ev, "--out", first]))
+    if a.finetune_epochs:
+        steps.append(("train --init", ["train", "--init", first, "--plant", p, "--data", train, "--rollout-steps",
+                                       str(a.rollout_steps), "--epochs", str(1 if a.quick else a.finetune_epochs),
+                                       "--lr", str(a.finetune_lr), "--stability-weight", str(a.stability_weight),
+                                       "--time-budget", str(a.finetune_budget), "--eval", ev, "--out", model]))
     steps += [
-        ("train", ["train", "--plant", p, "--data", train, "--rollout-steps", str(a.rollout_steps), "--epochs",
-                   str(epochs), "--stability-weight", str(a.stability_weight), "--time-budget", str(a.time_budget),
-                   "--eval", ev, "--out", model]),
         ("report", ["report", model, "--plant", p, "--data", ev]),
         ("track", ["track", "--plant", p, "--model", model, "--radius-mm", str(a.radius_mm), "--seconds",
                    str(track_s), "--json", str(w / "circle.json"), "--plot", str(w / "circle.png")]),
@@ -63,7 +72,12 @@ def main(argv=None) -> int:
     ap.add_argument("--rollout-steps", type=int, default=10, help="H of the rollout loss")
     ap.add_argument("--stability-weight", type=float, default=1000.0, help="mu of the rest-stability penalty")
     ap.add_argument("--time-budget", type=float, default=900.0, help="seconds of training at most")
+    ap.add_argument("--finetune-epochs", type=int, default=20,
+                    help="epochs of the second run, `train --init` at --finetune-lr (0: no second run)")
+    ap.add_argument("--finetune-lr", type=float, default=3e-4, help="Adam step size of the second run")
+    ap.add_argument("--finetune-budget", type=float, default=360.0, help="seconds of the second run at most")
     ap.add_argument("--radius-mm", type=float, default=20.0, help="circle radius of the tracking step (mm)")
+    ap.add_argument("--track-seconds", type=float, default=10.0, help="seconds of circle tracking")
     ap.add_argument("--quick", action="store_true", help="smoke test: tiny data, 1 epoch, 1 s of tracking")
     a = ap.parse_args(argv)
     gflops = dgemm_gflops()

@@ -50,21 +50,21 @@ def test_penalty_value_and_gradient_match_eigvals_and_finite_differences(bound):
     assert penalty == pytest.approx(np.sum(np.maximum(mod - bound, 0.0) ** 2), rel=1e-5, abs=1e-12)
     assert (penalty > 0) == (mod.max() > bound)
     params = model.psi.params + model.phi.params
-    for trial in range(8):  # directional finite differences along random directions in parameter space
+
+    def shifted(direction, step):
+        for p, d in zip(params, direction):
+            p += step * d
+        model.params_changed()
+        val = rest_penalty_and_grads(model, rest, bound, need_grads=False)[0]
+        for p, d in zip(params, direction):
+            p -= step * d
+        model.params_changed()
+        return val
+
+    eps = 1e-6
+    for _ in range(8):  # directional finite differences along random directions in parameter space
         direction = [rng.normal(size=p.shape) for p in params]
-        eps = 1e-6
-
-        def shifted(sign):
-            for p, d in zip(params, direction):
-                p += sign * eps * d
-            model.params_changed()
-            val = rest_penalty_and_grads(model, rest, bound, need_grads=False)[0]
-            for p, d in zip(params, direction):
-                p -= sign * eps * d
-            model.params_changed()
-            return val
-
-        fd = (shifted(1.0) - shifted(-1.0)) / (2 * eps)
+        fd = (shifted(direction, eps) - shifted(direction, -eps)) / (2 * eps)
         analytic = sum(float(np.vdot(g, d)) for g, d in zip(grads, direction))
         assert analytic == pytest.approx(fd, rel=1e-5, abs=1e-9)
     if penalty == 0:
@@ -124,7 +124,7 @@ def test_time_budget_stops_early_and_keeps_the_best_epoch():
     assert 1 <= len(hist.epoch) < 10_000 and "time budget" in hist.stopped
     assert any("ETA" in line for line in lines)
     # the model holds the best epoch's parameters: its validation loss (the split of fit, seed 0) is the minimum
-    n_val = int(round(0.1 * 400))
+    n_val = 40  # round(0.1 * 400)
     order = np.random.default_rng(0).permutation(400)
     vi, ti = order[:n_val], order[n_val:]
     w = node_weights(x[ti], y[ti])
