@@ -176,7 +176,8 @@ def cmd_train(args) -> int:
     text = "epoch,train_loss,val_loss,lr,elapsed_s\n" + "".join(f"{e},{a:.6e},{b:.6e},{c:.3e},{d:.1f}\n"
                                                               for e, a, b, c, d in rows)
     write_atomic(history, text)
-    print(f"saved {args.out} and {history.name}: best epoch {hist.best_epoch}, val loss {min(hist.val_loss):.3e}, "
+    best = hist.val_loss[hist.best_epoch - 1] if hist.best_epoch else hist.initial_val_loss
+    print(f"saved {args.out} and {history.name}: best epoch {hist.best_epoch}, val loss {best:.3e}, "
           f"training time {seconds:.0f} s")
     where = "the validation trajectories" if held is ds else str(args.eval)
     print(f"stability report (stored in {Path(args.out).name}; open-loop windows from {where}):")

@@ -135,7 +135,7 @@ class History:
     val_loss: list = field(default_factory=list)
     lr: list = field(default_factory=list)
     elapsed: list = field(default_factory=list)
-    best_epoch: int = 0
+    best_epoch: int = 0  # 0: no epoch beat the starting parameters, which were kept
     initial_val_loss: float = float("nan")
     stopped: str = ""  # why training stopped before ``epochs`` for a reason other than early stopping
 
@@ -391,7 +391,9 @@ def train_loop(params, batch_loss, val_loss_fn, n_samples: int, config: TrainCon
     """
     opt = _Adam(params, config.lr)
     hist = History(initial_val_loss=val_loss_fn())
-    best, best_params, since_best, since_lr = np.inf, [p.copy() for p in params], 0, 0
+    # the starting point is a candidate too: a continued run (``train --init``) never ends worse than it started
+    best = hist.initial_val_loss if np.isfinite(hist.initial_val_loss) else np.inf
+    best_params, since_best, since_lr = [p.copy() for p in params], 0, 0
     t0, longest = time.perf_counter(), 0.0
     for epoch in range(1, config.epochs + 1):
         order = rng.permutation(n_samples)

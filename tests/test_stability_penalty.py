@@ -128,5 +128,5 @@ def test_time_budget_stops_early_and_keeps_the_best_epoch():
     order = np.random.default_rng(0).permutation(400)
     vi, ti = order[:n_val], order[n_val:]
     w = node_weights(x[ti], y[ti])
-    assert loss_and_grads(model, x[vi], u[vi], y[vi], w, need_grads=False)[0] == pytest.approx(min(hist.val_loss),
+    assert loss_and_grads(model, x[vi], u[vi], y[vi], w, need_grads=False)[0] == pytest.approx(min(hist.val_loss + [hist.initial_val_loss]),
                                                                                               rel=1e-9)
