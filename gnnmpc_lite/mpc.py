@@ -51,6 +51,7 @@ import numpy as np
 from ._checks import NonFiniteError, as_float_array, as_int, same_period
 from .condensing import Condenser, GenericPrepared
 from .ocp import OCP
+from .offset_free import offset_free_model
 from .qp import QPSolver, QPStatus
 from .signals import low_pass, ocp_at, reference_window
 from .steplog import DEFAULT_CAPACITY, StepLog
@@ -125,6 +126,11 @@ class SQPRTIController:
         The linearization point is then the prediction, not the measurement (the standard RTI initial-value
         embedding), so the plans differ slightly from ``"single"``. The first step, and any step after a
         failed or skipped preparation, runs single-phase.
+    offset_free : bool or OffsetFree, optional
+        Offset-free tracking (:mod:`~gnnmpc_lite.offset_free`): predict with :math:`F(x, u) + D w` and update the
+        disturbance estimate :math:`w` from each measurement's prediction error (``True``: default
+        :class:`~gnnmpc_lite.offset_free.OffsetFree` settings; ``None``: off). Only the offsets :math:`c_k` change.
+        :attr:`disturbance` is the estimator (``None`` when off).
     history : int
         Steps whose status and timings are kept (:attr:`statuses`, :attr:`timings`), default
         :data:`~gnnmpc_lite.steplog.DEFAULT_CAPACITY`.
@@ -132,7 +138,8 @@ class SQPRTIController:
 
     def __init__(self, model, ocp: OCP, *, filter_time_constant=None, reference_shift: int = 0, rate_penalty=None,
                  solver=None, max_failures: int = 3, u_init=None, dt=None, constraint_fn=None, cost_fn=None,
-                 sensitivities: str = "full", condenser=None, history: int = DEFAULT_CAPACITY, rti: str = "single"):
+                 sensitivities: str = "full", condenser=None, history: int = DEFAULT_CAPACITY, rti: str = "single",
+                 offset_free=None):
         if not isinstance(ocp, OCP):
             raise TypeError(f"`ocp` must be an OCP, got {type(ocp).__name__}")
         for name in ("rollout", "linearize"):
@@ -169,6 +176,7 @@ class SQPRTIController:
         if solver is not None and not (callable(getattr(solver, "solve_trusted", None))
                                        or callable(getattr(solver, "solve", None))):
             raise TypeError(f"`solver` must have a `solve` method, {type(solver).__name__} has none")
+        model, self.disturbance = offset_free_model(model, offset_free, condenser)
         self.model, self.constraint_fn, self.cost_fn = model, constraint_fn, cost_fn
         self.ocp = ocp
         self._given_condenser = condenser
@@ -211,6 +219,8 @@ class SQPRTIController:
         self._last_parts = None
         self._prepared = None  # (step, prepared QP, u_hat, lin, x_ref, rows, cost) for the next feedback
         self._log.clear()
+        if getattr(self, "disturbance", None) is not None:
+            self.disturbance.reset()
 
     def reset_nominal(self) -> None:
         """Drop the nominal: the next step starts from :math:`(x(t), 0)` again."""
@@ -250,9 +260,9 @@ class SQPRTIController:
     # ------------------------------------------------------------------ Algorithm 1
     def _x_ref(self) -> np.ndarray:
         """The reference window ``(N+1, M, nx)`` of the current step (trusted: validated when set)."""
-        if self.reference is None:
-            return self.ocp.x_ref
-        return reference_window(self.reference, self.n, self.reference_shift, self.ocp.horizon)
+        x_ref = self.ocp.x_ref if self.reference is None else reference_window(
+            self.reference, self.n, self.reference_shift, self.ocp.horizon)
+        return x_ref if self.disturbance is None else self.disturbance.shifted_reference(x_ref, self.ocp.Q)
 
     def ocp_now(self) -> OCP:
         """The OCP of the current step before its nominal-dependent terms: the reference window shifted by
@@ -336,6 +346,8 @@ class SQPRTIController:
         if measured:
             x0 = x0.copy()  # the caller may reuse its state buffer; plan_states must not see the change
             self._x0 = x0
+            if self.disturbance is not None:  # the estimate from the last prediction's error
+                self.disturbance.observe(x0)
             try:
                 if prepared is not None and prepared[0] == self.n:  # feedback phase of a prepared step
                     _, prep, u_hat, lin, x_ref, rows, cost = prepared
@@ -374,6 +386,8 @@ class SQPRTIController:
         self.n += 1
         times["feedback"] = time.perf_counter() - t_start
         times["feedback_cpu"] = time.thread_time() - c_start
+        if self.disturbance is not None:  # predict the next measurement, after the input is known
+            self.disturbance.applied(x0 if measured else np.full_like(x0, np.nan), u)
         if self.rti == "split" and measured and self.u_plan is not None:
             self._prepare(times)
         times["total"] = time.perf_counter() - t_start

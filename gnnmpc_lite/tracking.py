@@ -301,8 +301,8 @@ def _loop(plant, controller, padded, S, T, node, plan_every, seed, progress) -> 
 def trunk_controller(model, plant, reference, **overrides) -> SQPRTIController:
     r"""The SQP-RTI controller for the trunk with :data:`TRUNK_TUNING` (keyword ``overrides`` replace entries,
     ``solver=`` a :class:`~gnnmpc_lite.qp.QPSolver`, ``constraint_fn=`` per-step node rows such as
-    :func:`~gnnmpc_lite.obstacles.obstacle_rows`, ``cost_fn=`` per-step cost terms, ``rti=`` and
-    ``sensitivities=`` as in :class:`~gnnmpc_lite.mpc.SQPRTIController`).
+    :func:`~gnnmpc_lite.obstacles.obstacle_rows`, ``cost_fn=`` per-step cost terms, ``rti=``,
+    ``sensitivities=`` and ``offset_free=`` as in :class:`~gnnmpc_lite.mpc.SQPRTIController`).
 
     The OCP is :func:`~gnnmpc_lite.ocp.tracking_ocp`: position weight ``q_pos`` (1/m^2) on the reference's
     tracked nodes, input weight ``r`` and rate penalty ``rate`` (per mm^2 of input and input change). The rate
@@ -319,7 +319,7 @@ def trunk_controller(model, plant, reference, **overrides) -> SQPRTIController:
         For the node weight pattern.
     """
     tune = dict(TRUNK_TUNING)
-    unknown = set(overrides) - set(tune) - {"solver", "constraint_fn", "cost_fn", "rti", "sensitivities"}
+    unknown = set(overrides) - set(tune) - {"solver", "constraint_fn", "cost_fn", "rti", "sensitivities", "offset_free"}
     if unknown:
         raise TypeError(f"trunk_controller() got unexpected keyword argument(s): {', '.join(sorted(unknown))}")
     tune.update(overrides)
@@ -339,7 +339,8 @@ def trunk_controller(model, plant, reference, **overrides) -> SQPRTIController:
                             reference_shift=tune["reference_shift"], rate_penalty=None if not rate else
                             float(rate) * unit * np.ones(plant.nu), solver=solver, dt=plant.dt,
                             constraint_fn=tune.get("constraint_fn"), cost_fn=tune.get("cost_fn"),
-                            rti=tune.get("rti", "single"), sensitivities=tune.get("sensitivities", "full"))
+                            rti=tune.get("rti", "single"), sensitivities=tune.get("sensitivities", "full"),
+                            offset_free=tune.get("offset_free"))
 
 
 def make_reference(shape: str, radius_mm: float, period: float, seconds: float, rest_pose, dt: float,
