@@ -64,6 +64,10 @@ def plant_from_args(args, **plant_kwargs):
         from .sim.trunk import TrunkSim
 
         return TrunkSim(**plant_kwargs)
+    if str(path) == "hil":  # the hardware-like trunk (gnnmpc_lite.hardware.profile), not a file
+        from .hardware.profile import hil_profile
+
+        return hil_profile(**plant_kwargs)[0]
     from .sim.description import load_plant
 
     try:
@@ -291,7 +295,7 @@ def track_main(args) -> dict:
         raise ValueError(f"model {model_path} has dt={model.dt} s but the plant steps dt={plant.dt} s")
     ref = make_reference(args.shape, args.radius_mm, args.period, seconds, plant.rest_state(), plant.dt,
                          base=plant.base_position, orientation=plant.base_orientation)
-    ctrl = controller_for(model, plant, ref)
+    ctrl = controller_for(model, plant, ref, offset_free=True if getattr(args, "offset_free", False) else None)
     t0 = time.perf_counter()
 
     def progress(done, total):
@@ -346,7 +350,8 @@ def _show_path(path: Path) -> str:
         return f"{path} in the working directory" if not Path(path).is_absolute() else str(path)
 
 
-PLANT_HELP = "plant description JSON (e.g. data/plants/asl_trunk.json) (default: the built-in trunk, TrunkSim)"
+PLANT_HELP = ("plant description JSON (e.g. data/plants/asl_trunk.json), or `hil` for the hardware-like trunk "
+              "(gnnmpc_lite.hardware.profile) (default: the built-in trunk, TrunkSim)")
 FORCE_HELP = "replace existing output files that are not of this command's kind (default: refuse them)"
 
 DESCRIPTIONS = {
@@ -395,6 +400,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", type=Path, default=None,
                    help="write the summary here (default: printed only)")
     p.add_argument("--plant", type=Path, default=None, help=PLANT_HELP)
+    p.add_argument("--offset-free", action="store_true",
+                   help="offset-free tracking: a constant disturbance estimated from the prediction errors "
+                        "(gnnmpc_lite.offset_free; default: off)")
     p.add_argument("--force", action="store_true", help=FORCE_HELP)
     p.set_defaults(func=cmd_track)
 

@@ -146,9 +146,13 @@ class DelayStateController:
         return CostTerms(L=L, t=t)
 
 
-def controller_for(model, plant, reference, *, lifted_fast: bool = True, **tuning):
+def controller_for(model, plant, reference, *, lifted_fast: bool = True, offset_free=None, **tuning):
     r"""The trunk MPC for a model of any kind with :data:`~gnnmpc_lite.tracking.TRUNK_TUNING` (``tuning``
     overrides ``q_pos``, ``r``, ``rate``, ``horizon``, ``q_terminal``, ``reference_shift``).
+
+    ``offset_free`` (``True`` or an :class:`~gnnmpc_lite.offset_free.OffsetFree`): offset-free tracking
+    (:mod:`~gnnmpc_lite.offset_free`); for Koopman and SSM the disturbance is on the model's own state
+    (``mode="state"``, ``True`` there means ``OffsetFree(mode="state")``) and the Koopman MPC condenses every step.
 
     ``q_pos`` (1/m^2) weighs the end-effector position error for every kind: on the node state (GNN, MLP), on
     :math:`C z` (Koopman) or on the Gauss-Newton output (SSM). ``lifted_fast`` (Koopman only): condense once
@@ -156,7 +160,13 @@ def controller_for(model, plant, reference, *, lifted_fast: bool = True, **tunin
     """
     kind = getattr(model, "kind", "gnn")
     if kind in ("gnn", "mlp"):
-        return trunk_controller(model, plant, reference, **tuning)
+        return trunk_controller(model, plant, reference, offset_free=offset_free, **tuning)
+    if offset_free is True:
+        from ..offset_free import OffsetFree
+
+        offset_free = OffsetFree(mode="state")
+    if offset_free:
+        lifted_fast = False
     tune = dict(TRUNK_TUNING)
     reject_unknown({k: None for k in set(tuning) - set(tune)}, "controller_for()")
     tune.update(tuning)
@@ -173,7 +183,7 @@ def controller_for(model, plant, reference, *, lifted_fast: bool = True, **tunin
     from ..qp import QPSettings, QPSolver
 
     kw = dict(reference_shift=tune["reference_shift"], solver=QPSolver(QPSettings(check_termination=10)),
-              dt=plant.dt)
+              dt=plant.dt, offset_free=offset_free or None)
     if kind == "koopman":
         if lifted_fast:
             from .koopman_mpc import lifted_linear_mpc

@@ -56,14 +56,20 @@ class FakeXM540:
         Initial Present Position in ticks (default 2048, the middle of one turn).
     tau : float
         Time constant of the position response in seconds (default 0.0: ideal).
+    max_speed_rpm : float
+        The motor's own speed limit (rpm; the XM540-W270's no-load speed is 30 rpm at 12 V), applied on top of
+        Profile Velocity: :math:`v_{\max} = \min(\text{profile}, \text{max speed})` (default ``inf``: none).
     """
 
-    def __init__(self, dxl_id: int, position: int = 2048, tau: float = 0.0):
+    def __init__(self, dxl_id: int, position: int = 2048, tau: float = 0.0, max_speed_rpm: float = math.inf):
         if not (0 <= int(dxl_id) <= 252):
             raise ValueError(f"`dxl_id` must be in 0..252, got {dxl_id}")
         if not (np.isfinite(tau) and tau >= 0):
             raise ValueError(f"`tau` must be >= 0 seconds, got {tau}")
         self.tau = float(tau)
+        if not max_speed_rpm > 0:  # also refuses NaN
+            raise ValueError(f"`max_speed_rpm` must be > 0 (inf: no limit), got {max_speed_rpm}")
+        self.max_speed = float(max_speed_rpm) * 360.0 / 60.0 / DEG_PER_TICK  # ticks/s
         self.memory = bytearray(_MEMORY_SIZE)
         for name, value in _DEFAULTS.items():
             self._poke(name, value)
@@ -122,6 +128,7 @@ class FakeXM540:
         tracking = self.torque_enabled and self.peek("operating_mode") in _POSITION_MODES
         prof = self.peek("profile_velocity")
         vmax = prof * RPM_PER_VELOCITY_UNIT * 360.0 / 60.0 / DEG_PER_TICK if prof else math.inf  # ticks/s
+        vmax = min(vmax, self.max_speed)
         self._prev = self._seg
         self._seg = (now, p, float(self.peek("goal_position")), tracking, vmax)
 

@@ -32,6 +32,7 @@ from .control_table import DEG_PER_TICK
 from .fake import FakeSerialPort, VirtualClock
 from .fake_servo import FakeXM540
 from .robot import DEFAULT_LIMITS_DEG, TrunkRobot
+from .transmission import Backlash, dead_zone
 
 __all__ = ["TrunkSimBridge", "SimMocap", "SimInputPlant", "hil_trunk"]
 
@@ -51,10 +52,18 @@ class TrunkSimBridge:
         :math:`r_j` in mm (default: limits matched, see the module docstring).
     rest_angles : array (6,), optional
         Absolute rest angles in degrees (default: the servos' angles now).
+    backlash_deg : float or array (6,)
+        Spool backlash, the total gap between shaft and spool in degrees
+        (:class:`~gnnmpc_lite.hardware.transmission.Backlash`; default 0: rigid).
+    dead_zone_mm : float
+        Tendon slack beyond the pretension: the dead zone of the input in mm
+        (:func:`~gnnmpc_lite.hardware.transmission.dead_zone`; default 0).
+    tip_force : array (3,), optional
+        A constant world-frame force (N) on the tip payload at every step (an unmodelled load; default none).
     """
 
     def __init__(self, sim, port: FakeSerialPort, *, ids=(1, 2, 3, 4, 5, 6), pulley_radius=None, rest_angles=None,
-                 limits_deg=DEFAULT_LIMITS_DEG):
+                 limits_deg=DEFAULT_LIMITS_DEG, backlash_deg=0.0, dead_zone_mm: float = 0.0, tip_force=None):
         self.sim, self.port, self.clock = sim, port, port.clock
         self.ids = [int(i) for i in ids]
         if sim.nu != len(self.ids):
@@ -70,6 +79,12 @@ class TrunkSimBridge:
         if rest_angles is None:
             rest_angles = [s.position_at(now) * DEG_PER_TICK for s in self.servos]
         self.rest_angles = as_float_array(rest_angles, "rest_angles", (sim.nu,))
+        self.backlash = Backlash(backlash_deg, sim.nu)
+        self.dead_zone_mm = float(as_float_array(dead_zone_mm, "dead_zone_mm", ()))
+        if self.dead_zone_mm < 0:
+            raise ValueError(f"`dead_zone_mm` must be >= 0, got {dead_zone_mm!r}")
+        self.tip_force = None if tip_force is None else as_float_array(tip_force, "tip_force", (3,))
+        self._tip = None if tip_force is None else sim.model.body("payload").id
         self.history = []  # (t, u_sim, x) per simulator step since the last reset
         self.clock.listeners.append(self._advance)
         self.reset()
@@ -86,6 +101,11 @@ class TrunkSimBridge:
     def offsets_at(self, t: float) -> np.ndarray:
         """Shaft offsets from the rest angles (deg) of the servos at time ``t``."""
         return np.array([s.position_at(t) * DEG_PER_TICK for s in self.servos]) - self.rest_angles
+
+    def transmit(self, offsets_deg) -> np.ndarray:
+        """Simulator inputs (mm) for shaft offsets (6,) in degrees through the spool backlash and the tendon
+        slack (stateful: the backlash remembers the spool)."""
+        return dead_zone(self.degrees_to_sim(self.backlash(offsets_deg)), self.dead_zone_mm)
 
     # ------------------------------------------------------------------ time
     def reset(self, seed=None) -> np.ndarray:
@@ -104,7 +124,9 @@ class TrunkSimBridge:
         dt = self.sim.dt
         while self.t0 + (self.n + 1) * dt <= t_new + 1e-9:
             t_mid = self.t0 + (self.n + 0.5) * dt
-            u = self.degrees_to_sim(self.offsets_at(t_mid))
+            u = self.transmit(self.offsets_at(t_mid))
+            if self._tip is not None:  # mj_resetData clears it: set before every step
+                self.sim.data.xfrc_applied[self._tip, :3] = self.tip_force
             self.x = self.sim.step(u)
             self.n += 1
             self.history.append((self.time, u, self.x))

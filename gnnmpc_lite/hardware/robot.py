@@ -212,6 +212,11 @@ class TrunkRobot:
                              f"{self.ramp_margin:g} deg); reset() would ramp it there: {parts}. Check `rest_angles` "
                              "(absolute degrees) or move the motor closer first")
 
+    @property
+    def entered(self) -> bool:
+        """Whether the robot is inside its ``with`` block (torque on)."""
+        return self._entered
+
     def _require_entered(self):
         if not self._entered:
             raise RuntimeError("TrunkRobot must be used as a context manager: `with TrunkRobot(...) as robot:`")
