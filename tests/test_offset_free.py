@@ -242,3 +242,17 @@ def test_trunk_tip_force_zero_steady_state_error():
         errors[name] = 1e3 * np.linalg.norm(plant.true_state()[-1, :3] - ref.x[0, -1, :3])
     assert errors["off"] > 1.0
     assert errors["on"] < 0.05
+
+
+def test_cli_track_has_offset_free_and_hil_is_a_plant():
+    from argparse import Namespace
+    from pathlib import Path
+
+    from gnnmpc_lite.cli import build_parser, plant_from_args
+    from gnnmpc_lite.hardware.profile import ProfilePlant
+
+    args = build_parser().parse_args(["track", "--offset-free", "--plant", "hil"])
+    assert args.offset_free is True and str(args.plant) == "hil"
+    assert build_parser().parse_args(["track"]).offset_free is False
+    plant = plant_from_args(Namespace(plant=Path("hil")))
+    assert isinstance(plant, ProfilePlant) and plant.nu == 6 and plant.dt == 0.01

@@ -183,7 +183,7 @@ def controller_for(model, plant, reference, *, lifted_fast: bool = True, offset_
     from ..qp import QPSettings, QPSolver
 
     kw = dict(reference_shift=tune["reference_shift"], solver=QPSolver(QPSettings(check_termination=10)),
-              dt=plant.dt, offset_free=offset_free or None)
+              dt=plant.dt, offset_free=offset_free or None, filter_time_constant=tune["filter_time_constant"])
     if kind == "koopman":
         if lifted_fast:
             from .koopman_mpc import lifted_linear_mpc

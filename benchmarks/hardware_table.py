@@ -1,0 +1,251 @@
+"""Table II on the hardware-like trunk: every model trained through the robot interface, tracking with and without offset-free MPC.
+
+Run ``python -m benchmarks.hardware_table`` (or ``gnnmpc-lite bench hardware_table``). One command, every stage
+cached in ``--work`` (default ``benchmarks_out/hardware``; delete a file to redo its stage):
+
+1. data: ``gnnmpc-lite collect --plant hil`` (the ``hil`` profile, :mod:`gnnmpc_lite.hardware.profile`, through
+   ``TrunkRobot``, the fake XM540 bus, MuJoCo and the faulty mocap with its outlier gate): ``--n-traj``
+   trajectories of ``--traj-seconds`` s, mixed random-walk and quasi-periodic inputs (seed 1000 + i), plus 4 held-out
+   trajectories (seed 5000 + i);
+2. models, each selected by a grid on the same validation split (the mean 1 s open-loop end-effector RMSE on the
+   last tenth of the trajectories, :mod:`gnnmpc_lite.baselines.grid`): GNN (:data:`GNN_GRID`, trained from
+   scratch), MLP, Koopman, SSM-orthogonal, SSM-optimal;
+3. Table I on the held-out trajectories (open-loop evidence for what each model misses);
+4. cost weights and the paper's input filter per model, by the same grid (:data:`TUNING_GRID`) on a tuning
+   reference (circle of 30 mm, period 8 s) that is not the test reference;
+5. Table II: circle (40 mm, 10 s) and figure-eight (80 x 40 mm, 10 s) after a 1 s settle on a fresh profile
+   plant (seed 7), each with
+   and without offset-free tracking (:mod:`gnnmpc_lite.offset_free`): mean and max end-effector error (true
+   simulator state), the step's thread CPU time median / p95, QP failures; the GNN's improvement over the best
+   baseline next to the paper's 63.6 %; the paper-style figure (``--plot``).
+
+``--quick`` (CI, notebook): 6 trajectories of 4 s, the first grid point of every model, GNN 3 epochs, default
+weights, 3 s runs -- it checks that the pipeline runs, its numbers mean nothing. ``--json`` writes every figure
+with the seeds and the profile.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from benchmarks._timing import dgemm_gflops
+
+from gnnmpc_lite.baselines.adapter import controller_for
+from gnnmpc_lite.baselines.files import load_any, save_baseline
+from gnnmpc_lite.cli import HelpFormatter
+from gnnmpc_lite.io import write_atomic
+from gnnmpc_lite.tracking import blas_threads, make_reference, run_tracking
+
+ROOT = Path(__file__).resolve().parents[1]
+PAPER = {"improvement_pct": 63.6, "figure8_mm": {"GNN": 6.25, "Koopman": 23.76, "SSM": 17.15},
+         "circle_mm": {"GNN": 3.67, "Koopman": 19.60, "SSM": 15.77}, "solve_ms": {"Koopman": 332, "SSM": 2.9,
+                                                                                   "GNN": 9.11}}
+KINDS = (("GNN", "gnn"), ("MLP", "mlp"), ("Koopman", "koopman"), ("SSM-orthogonal", "ssm_orth"),
+         ("SSM-optimal", "ssm_opt"))
+#: GNN structures searched (trained from scratch, ``epochs`` each): the default and a smaller network.
+GNN_GRID = [dict(), dict(psi_hidden=(32, 32), msg_dim=16, phi_hidden=(64, 64))]
+#: Controller settings searched per model on the tuning reference: weights, and the paper's input low-pass
+#: (T_f = 0.24 s) with the reference shifted by 19 steps.
+TUNING_GRID = [{"q_pos": 1e4, "rate": 0.3},
+               {"q_pos": 1e4, "rate": 0.3, "filter_time_constant": 0.24, "reference_shift": 19}]
+SETTLE_SECONDS = 1.0
+TRAIN_SEED, EVAL_SEED, RUN_SEED = 1000, 5000, 7
+
+
+def profile_plant(seed):
+    from gnnmpc_lite.hardware.profile import hil_profile
+
+    return hil_profile(seed=seed)[0]
+
+
+def collect_data(path, n_traj, seconds, seed, log):
+    """``gnnmpc-lite collect --plant hil`` (the same call), resumable."""
+    from gnnmpc_lite.data import collect
+    from gnnmpc_lite.sim.excitation import excitation_signal
+
+    plant = profile_plant(seed)
+    signal = excitation_signal("mixed", plant.dt, plant.u_min, plant.u_max)
+    t0 = time.perf_counter()
+    ds = collect(plant, signal, path, n_traj=n_traj, steps=int(round(seconds / plant.dt)), seed=seed,
+                 meta={"kind": "mixed", "plant": "hil"},
+                 progress=lambda d, n, eta: log(f"  collect {path.name}: {d}/{n} ({time.perf_counter() - t0:.0f} s)"))
+    plant.close()
+    return ds
+
+
+def train_gnn(ds, epochs, quick, log):
+    """The GNN by :data:`GNN_GRID` on the baselines' split and score."""
+    from gnnmpc_lite import GNNConfig, GNNDynamics, TrainConfig, fit
+    from gnnmpc_lite.baselines.grid import split, val_score
+    from gnnmpc_lite.data import one_step_samples
+    from gnnmpc_lite.graph import chain
+
+    train, val = split(ds)
+    x, u, y = one_step_samples(train)
+    best, rows = (np.inf, None, None), []
+    for params in GNN_GRID[:1] if quick else GNN_GRID:
+        model = GNNDynamics.init(chain(x.shape[1]), u.shape[1], ds.dt, GNNConfig(**params), seed=0)
+        t0 = time.perf_counter()
+        fit(model, x, u, y, config=TrainConfig(epochs=epochs, seed=0), val=one_step_samples(val))
+        score = val_score(model, val)
+        rows.append({**{k: list(v) if isinstance(v, tuple) else v for k, v in params.items()}, "val_rmse_mm": score})
+        log(f"  gnn {params or 'default'}: validation RMSE {score:.3f} mm ({time.perf_counter() - t0:.0f} s)")
+        if score < best[0]:
+            best = (score, params, model)
+    return best[2], rows
+
+
+def run(model, shape, seconds, tuning, offset_free, radius_mm, period, seed, plan_every=20):
+    """One closed-loop run on a fresh profile plant; returns ``(summary, TrackingResult)``."""
+    plant = profile_plant(seed)
+    try:
+        ref = make_reference(shape, radius_mm, period, seconds, plant.rest_state(), plant.dt,
+                             base=plant.base_position, orientation=plant.base_orientation)
+        ctrl = controller_for(model, plant, ref, offset_free=True if offset_free else None, **tuning)
+        res = run_tracking(plant, ctrl, ref, seconds, settle_seconds=SETTLE_SECONDS, plan_every=plan_every,
+                           seed=seed)
+    finally:
+        plant.close()
+    s = res.summary()
+    cpu = 1e3 * res.timings["cpu"]
+    s.update(cpu_median_ms=float(np.median(cpu)), cpu_p95_ms=float(np.percentile(cpu, 95)),
+             rejected_frames=int(plant.gate.rejected if plant.gate is not None else 0))
+    d = res.x[:, res.node, :3] - res.x_ref[:, res.node, :3]
+    s["mean_xy_error_mm"] = float(np.mean(1e3 * np.hypot(d[:, 0], d[:, 1])))
+    s["mean_z_error_mm"] = float(np.mean(1e3 * np.abs(d[:, 2])))
+    return s, res
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0], formatter_class=HelpFormatter)
+    parser.add_argument("--work", type=Path, default=ROOT / "benchmarks_out" / "hardware",
+                        help="folder for the dataset, the models and the cache of every stage")
+    parser.add_argument("--n-traj", type=int, default=24, help="training trajectories (the paper: 50)")
+    parser.add_argument("--traj-seconds", type=float, default=10.0, help="seconds per trajectory (the paper: 20)")
+    parser.add_argument("--epochs", type=int, default=40, help="GNN training epochs per grid point")
+    parser.add_argument("--seconds", type=float, default=10.0, help="seconds of each Table II run (one period)")
+    parser.add_argument("--tune-seconds", type=float, default=3.0, help="seconds of each tuning run")
+    parser.add_argument("--only", default=None, help="only the models whose label contains this text")
+    parser.add_argument("--quick", action="store_true", help="smoke run (see the module docstring)")
+    parser.add_argument("--json", type=Path, default=None, help="write every figure here (default: printed only)")
+    parser.add_argument("--plot", type=Path, default=None, help="write the tracking figure (PNG) here")
+    args = parser.parse_args(argv)
+    from gnnmpc_lite.outputs import SUMMARY_JSON, check_output_path
+
+    if args.json is not None:
+        check_output_path(args.json, own=SUMMARY_JSON, force=True)
+    if args.plot is not None:
+        check_output_path(args.plot, plot=True, force=True)
+    log = lambda s: print(s, flush=True)  # noqa: E731
+    if args.quick:
+        args.n_traj, args.traj_seconds, args.epochs, args.seconds, args.tune_seconds = 6, 4.0, 3, 3.0, 0.0
+        args.work = args.work / "quick"
+    args.work.mkdir(parents=True, exist_ok=True)
+    with blas_threads(1):
+        gflops = dgemm_gflops(1000, repeats=3)
+    log(f"dgemm {gflops:.1f} GFLOP/s (one thread)")
+    from gnnmpc_lite.data import load_dataset
+    from gnnmpc_lite.hardware.profile import HILProfile
+
+    train_path, eval_path = args.work / "hil_train.npz", args.work / "hil_eval.npz"
+    with blas_threads(1):
+        for path, n, seed in ((train_path, args.n_traj, TRAIN_SEED), (eval_path, 2 if args.quick else 4, EVAL_SEED)):
+            collect_data(path, n, args.traj_seconds, seed, log)
+    ds = load_dataset(train_path)
+    from gnnmpc_lite.baselines.grid import select
+    from gnnmpc_lite.baselines.table import format_table, table_one
+    from gnnmpc_lite.io import save_model
+
+    kinds = [(lab, k) for lab, k in KINDS if not args.only or args.only.lower() in lab.lower()]
+    paths, grids = {}, {}
+    for label, kind in kinds:
+        path = args.work / f"hil_{kind}.npz"
+        paths[label] = path
+        if path.is_file():
+            continue
+        log(f"{label}: grid search and training")
+        with blas_threads(1):
+            if kind == "gnn":
+                model, grids[label] = train_gnn(ds, args.epochs, args.quick, log)
+                save_model(path, model)
+            else:
+                model = select(kind, ds, log=lambda s: log("  " + s), quick=args.quick)
+                save_baseline(path, model)
+    table = table_one([paths[lab] for lab, _ in kinds], eval_path)
+    log("Table I on the profile's held-out trajectories (open loop, 1 s, end effector)\n" + format_table(table))
+    orth, opt = paths.get("SSM-orthogonal"), paths.get("SSM-optimal")
+    ssm_diff = None
+    if orth is not None and opt is not None:
+        a, b = load_any(orth), load_any(opt)
+        wa, wb = np.asarray(a.W), np.asarray(b.W)
+        ssm_diff = float(np.max(np.abs(wa - wb))) if wa.shape == wb.shape else float("inf")
+        log(f"SSM-optimal vs SSM-orthogonal: largest encoder difference {ssm_diff:.3e}")
+    results = {}
+    for (label, kind), row in zip(kinds, table):
+        model = load_any(paths[label])
+        rec = {"open_loop_mm": row["mean_mm"], "open_loop_std_mm": row["std_mm"], "runs": {}, "grid": []}
+        best = {}
+        if args.tune_seconds > 0:
+            scores = []
+            for tuning in TUNING_GRID:
+                s, _ = run(model, "circle", args.tune_seconds, tuning, False, 30.0, 8.0, RUN_SEED + 1, plan_every=0)
+                scores.append(s["mean_error_mm"] if s["max_error_mm"] < 40 else np.inf)
+                rec["grid"].append({"tuning": tuning, "mean_error_mm": s["mean_error_mm"]})
+                log(f"  {label} tuning {tuning}: {s['mean_error_mm']:.2f} mm")
+            best = TUNING_GRID[int(np.argmin(scores))]
+        rec["tuning"] = best
+        for shape in ("circle", "figure8"):
+            for of in (False, True):
+                key = f"{shape}{' offset-free' if of else ''}"
+                s, res = run(model, shape, args.seconds, best, of, 40.0, 10.0, RUN_SEED)
+                rec[key], rec["runs"][key] = s, res
+                log(f"  {label:<15} {key:<22} mean {s['mean_error_mm']:6.2f}  max {s['max_error_mm']:6.2f} mm  cpu "
+                    f"median {s['cpu_median_ms']:6.2f} p95 {s['cpu_p95_ms']:6.2f} ms  QP fails {s['qp_failures']}")
+        results[label] = rec
+    cases = [f"{s}{o}" for s in ("circle", "figure8") for o in ("", " offset-free")]
+    head = f"{'model':<16}{'open loop mm':>14}" + "".join(f"{c:>24}" for c in cases) + f"{'cpu med/p95 ms':>18}{'fails':>7}"
+    lines = [head + "   (each case: mean / max mm)", "-" * len(head)]
+    for label, r in results.items():
+        cells = "".join(f"{r[c]['mean_error_mm']:>14.2f} / {r[c]['max_error_mm']:<7.2f}" for c in cases)
+        med = np.median([r[c]["cpu_median_ms"] for c in cases])
+        p95 = max(r[c]["cpu_p95_ms"] for c in cases)
+        fails = sum(r[c]["qp_failures"] for c in cases)
+        lines.append(f"{label:<16}{r['open_loop_mm']:>8.2f} +- {r['open_loop_std_mm']:<4.2f}{cells}"
+                     f"{med:>10.2f} / {p95:<6.2f}{fails:>7}")
+    log("Table II (hardware-like profile)\n" + "\n".join(lines))
+    summary = {"dgemm_gflops": gflops, "seeds": {"train": TRAIN_SEED, "eval": EVAL_SEED, "runs": RUN_SEED},
+               "profile": dataclasses.asdict(HILProfile()), "n_traj": args.n_traj, "traj_seconds": args.traj_seconds,
+               "gnn_epochs": args.epochs, "seconds": args.seconds, "tuning_grid": TUNING_GRID, "gnn_grid": GNN_GRID,
+               "paper": PAPER, "ssm_encoder_difference": ssm_diff, "models": {}, "improvement_pct": {}}
+    if "GNN" in results and len(results) > 1:
+        for c in cases:
+            base = {k: r[c]["mean_error_mm"] for k, r in results.items() if k != "GNN"}
+            best_label = min(base, key=base.get)
+            gnn = results["GNN"][c]["mean_error_mm"]
+            imp = 100.0 * (base[best_label] - gnn) / base[best_label]
+            summary["improvement_pct"][c] = {"pct": imp, "best_baseline": best_label}
+            log(f"GNN-MPC vs the best baseline, {c}: {gnn:.2f} mm vs {base[best_label]:.2f} mm ({best_label}): "
+                f"{imp:+.1f} % (paper, hardware: 63.6 %)")
+    for label, r in results.items():
+        summary["models"][label] = {k: v for k, v in r.items() if k != "runs"}
+        summary["models"][label]["grid_models"] = grids.get(label)
+    if args.json is not None:
+        write_atomic(args.json, json.dumps(summary, indent=2, default=float) + "\n")
+    if args.plot is not None:
+        from benchmarks.baselines import plot
+
+        plot({lab: {"runs": {"circle": r["runs"]["circle offset-free"], "figure8": r["runs"]["figure8 offset-free"]},
+                    "circle": r["circle offset-free"], "figure8": r["figure8 offset-free"]}
+              for lab, r in results.items()}, args.plot)
+        log(f"figure: {args.plot} (offset-free runs)")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
