@@ -1,7 +1,7 @@
 """Table II on the hardware-like trunk: every model trained through the robot interface, tracking with and without offset-free MPC.
 
 Run ``python -m benchmarks.hardware_table`` (or ``gnnmpc-lite bench hardware_table``). One command, every stage
-cached in ``--work`` (default ``benchmarks_out/hardware``; delete a file to redo its stage):
+cached in ``--work`` (default ``out/hardware``, git-ignored; delete a file to redo its stage):
 
 1. data: ``gnnmpc-lite collect --plant hil`` (the ``hil`` profile, :mod:`gnnmpc_lite.hardware.profile`, through
    ``TrunkRobot``, the fake XM540 bus, MuJoCo and the faulty mocap with its outlier gate): ``--n-traj``
@@ -122,16 +122,37 @@ def run(model, shape, seconds, tuning, offset_free, radius_mm, period, seed, pla
     return s, res
 
 
+def save_result(path, rec) -> None:
+    """One model's record as JSON, with the end-effector paths and plans of its runs (for the figure)."""
+    out = {k: v for k, v in rec.items() if k != "runs"}
+    out["paths"] = {key: {"x": res.x[:, res.node, :3].tolist(), "x_ref": res.x_ref[:, res.node, :3].tolist(),
+                          "plans": {str(n): p.tolist() for n, p in res.plans.items()}}
+                    for key, res in rec["runs"].items()}
+    write_atomic(path, json.dumps(out, default=float) + "\n")
+
+
+def load_result(path) -> dict:
+    """:func:`save_result`'s record, its runs as objects with ``x``, ``x_ref`` ``(T, 1, 3)``, ``node`` and ``plans``."""
+    from types import SimpleNamespace
+
+    rec = json.loads(Path(path).read_text())
+    rec["runs"] = {key: SimpleNamespace(x=np.asarray(p["x"])[:, None], x_ref=np.asarray(p["x_ref"])[:, None], node=0,
+                                        plans={int(n): np.asarray(v) for n, v in p["plans"].items()})
+                   for key, p in rec.pop("paths").items()}
+    return rec
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0], formatter_class=HelpFormatter)
-    parser.add_argument("--work", type=Path, default=ROOT / "benchmarks_out" / "hardware",
+    parser.add_argument("--work", type=Path, default=ROOT / "out" / "hardware",
                         help="folder for the dataset, the models and the cache of every stage")
     parser.add_argument("--n-traj", type=int, default=24, help="training trajectories (the paper: 50)")
     parser.add_argument("--traj-seconds", type=float, default=10.0, help="seconds per trajectory (the paper: 20)")
     parser.add_argument("--epochs", type=int, default=40, help="GNN training epochs per grid point")
     parser.add_argument("--seconds", type=float, default=10.0, help="seconds of each Table II run (one period)")
     parser.add_argument("--tune-seconds", type=float, default=3.0, help="seconds of each tuning run")
-    parser.add_argument("--only", default=None, help="only the models whose label contains this text")
+    parser.add_argument("--only", default=None, help="only the models whose label contains one of these comma-separated texts (their runs are cached; "
+                             "default: every model, and the table)")
     parser.add_argument("--quick", action="store_true", help="smoke run (see the module docstring)")
     parser.add_argument("--json", type=Path, default=None, help="write every figure here (default: printed only)")
     parser.add_argument("--plot", type=Path, default=None, help="write the tracking figure (PNG) here")
@@ -162,7 +183,8 @@ def main(argv=None) -> int:
     from gnnmpc_lite.baselines.table import format_table, table_one
     from gnnmpc_lite.io import save_model
 
-    kinds = [(lab, k) for lab, k in KINDS if not args.only or args.only.lower() in lab.lower()]
+    wanted = [w.strip().lower() for w in (args.only or "").split(",") if w.strip()]
+    kinds = [(lab, k) for lab, k in KINDS if not wanted or any(w in lab.lower() for w in wanted)]
     paths, grids = {}, {}
     for label, kind in kinds:
         path = args.work / f"hil_{kind}.npz"
@@ -188,6 +210,11 @@ def main(argv=None) -> int:
         log(f"SSM-optimal vs SSM-orthogonal: largest encoder difference {ssm_diff:.3e}")
     results = {}
     for (label, kind), row in zip(kinds, table):
+        cache = args.work / f"result_{kind}.json"
+        if cache.is_file():  # this model's runs are done (delete the file to redo them)
+            results[label] = load_result(cache)
+            log(f"  {label}: cached in {cache.name}")
+            continue
         model = load_any(paths[label])
         rec = {"open_loop_mm": row["mean_mm"], "open_loop_std_mm": row["std_mm"], "runs": {}, "grid": []}
         best = {}
@@ -207,7 +234,11 @@ def main(argv=None) -> int:
                 rec[key], rec["runs"][key] = s, res
                 log(f"  {label:<15} {key:<22} mean {s['mean_error_mm']:6.2f}  max {s['max_error_mm']:6.2f} mm  cpu "
                     f"median {s['cpu_median_ms']:6.2f} p95 {s['cpu_p95_ms']:6.2f} ms  QP fails {s['qp_failures']}")
-        results[label] = rec
+        save_result(cache, rec)
+        results[label] = load_result(cache)
+    if args.only:
+        log("partial run (--only): run again without --only to assemble Table II from the cached results")
+        return 0
     cases = [f"{s}{o}" for s in ("circle", "figure8") for o in ("", " offset-free")]
     head = f"{'model':<16}{'open loop mm':>14}" + "".join(f"{c:>24}" for c in cases) + f"{'cpu med/p95 ms':>18}{'fails':>7}"
     lines = [head + "   (each case: mean / max mm)", "-" * len(head)]

@@ -139,8 +139,8 @@ class OffsetFreeModel:
     Parameters
     ----------
     model : object
-        ``dt``, ``nu``, ``step(x (M, nx), u (nu,))``, ``linearize(xs (N, M, nx), us (N, nu))`` and optionally
-        ``linearize_frozen``; anything else is read through.
+        ``dt``, ``nu``, ``rollout(x0 (M, nx), us (T, nu))``, ``linearize(xs (N, M, nx), us (N, nu))``, optionally
+        ``step(x, u)`` (else one stage of ``rollout``) and ``linearize_frozen``; anything else is read through.
     settings : OffsetFree, optional
 
     Attributes
@@ -153,10 +153,12 @@ class OffsetFreeModel:
         settings = OffsetFree() if settings is None else settings
         if not isinstance(settings, OffsetFree):
             raise TypeError(f"`settings` must be an OffsetFree, got {type(settings).__name__}")
-        for name in ("step", "linearize"):
+        for name in ("rollout", "linearize"):
             if not callable(getattr(model, name, None)):
                 raise TypeError(f"offset-free tracking needs a model with `{name}`, {type(model).__name__} has none")
         self.inner, self.settings = model, settings
+        step = getattr(model, "step", None)  # a delay-state baseline has only rollout: one stage of it
+        self._step = step if callable(step) else (lambda x, u: model.rollout(x, np.asarray(u, float)[None])[-1])
         self.dt, self.nu = float(model.dt), int(model.nu)
         self._frozen = getattr(model, "linearize_frozen", None)
         self._shape = None  # (M, nx), known at the first measurement or prediction
@@ -166,7 +168,7 @@ class OffsetFreeModel:
         self._fresh = None  # the measurement the reference correction has not yet seen
 
     def __getattr__(self, name):  # graph, n_node, kind, ... of the wrapped model
-        if name in ("inner", "settings", "linearize_rollout"):  # the wrapped one-pass sweep has no disturbance
+        if name in ("inner", "settings", "_step", "linearize_rollout"):  # the wrapped one-pass sweep has no disturbance
             raise AttributeError(name)
         return getattr(self.inner, name)
 
@@ -254,7 +256,7 @@ class OffsetFreeModel:
     # ------------------------------------------------------------------ the model's face
     def step(self, x, u) -> np.ndarray:
         """:math:`F(x, u) + D w`, shape like ``x`` (batched over leading axes as the wrapped model allows)."""
-        return self.inner.step(x, u) + self.disturbance()
+        return self._step(x, u) + self.disturbance()
 
     def rollout(self, x0, us) -> np.ndarray:
         r"""``(T+1, M, nx)`` from ``x0 (M, nx)`` under ``us (T, nu)``: :math:`x_{k+1} = F(x_k, u_k) + D w`."""
@@ -264,7 +266,7 @@ class OffsetFreeModel:
         xs[0] = x0
         d = self.disturbance()
         for k in range(us.shape[0]):
-            xs[k + 1] = self.inner.step(xs[k], us[k]) + d
+            xs[k + 1] = self._step(xs[k], us[k]) + d
         return xs
 
     def linearize(self, xs, us) -> LinearGraphDynamics:
