@@ -256,3 +256,20 @@ def test_cli_track_has_offset_free_and_hil_is_a_plant():
     assert build_parser().parse_args(["track"]).offset_free is False
     plant = plant_from_args(Namespace(plant=Path("hil")))
     assert isinstance(plant, ProfilePlant) and plant.nu == 6 and plant.dt == 0.01
+
+
+def test_a_model_without_step_predicts_with_one_stage_of_its_rollout():
+    """The delay-state baselines have only rollout: the wrapper's step is its first stage plus the disturbance."""
+    base = MassChain()
+
+    class RolloutOnly:
+        dt, nu, graph = base.dt, base.nu, base.graph
+        rollout, linearize = base.rollout, base.linearize
+
+    est = OffsetFreeModel(RolloutOnly(), OffsetFree(mode="state", gain=1.0))
+    x, u = 0.01 * np.ones((2, 6)), np.array([1.0, -2.0, 0.5])
+    est.applied(x, u)
+    d = 1e-3 * np.arange(12.0).reshape(2, 6)
+    est.observe(base.step(x, u) + d)
+    np.testing.assert_allclose(est.w, d, atol=1e-15)
+    np.testing.assert_allclose(est.rollout(x, np.tile(u, (3, 1)))[1], base.step(x, u) + d, atol=1e-15)
