@@ -154,6 +154,9 @@ def main(argv=None) -> int:
     parser.add_argument("--only", default=None, help="only the models whose label contains one of these comma-separated texts (their runs are cached; "
                              "default: every model, and the table)")
     parser.add_argument("--quick", action="store_true", help="smoke run (see the module docstring)")
+    parser.add_argument("--assemble", action="store_true",
+                        help="only the table, JSON and figure from the models whose runs are cached (default: run "
+                             "what is missing)")
     parser.add_argument("--json", type=Path, default=None, help="write every figure here (default: printed only)")
     parser.add_argument("--plot", type=Path, default=None, help="write the tracking figure (PNG) here")
     args = parser.parse_args(argv)
@@ -215,6 +218,9 @@ def main(argv=None) -> int:
             results[label] = load_result(cache)
             log(f"  {label}: cached in {cache.name}")
             continue
+        if args.assemble:
+            log(f"  {label}: no cached runs ({cache.name}), left out of the table (--assemble)")
+            continue
         model = load_any(paths[label])
         rec = {"open_loop_mm": row["mean_mm"], "open_loop_std_mm": row["std_mm"], "runs": {}, "grid": []}
         best = {}
@@ -266,6 +272,8 @@ def main(argv=None) -> int:
     for label, r in results.items():
         summary["models"][label] = {k: v for k, v in r.items() if k != "runs"}
         summary["models"][label]["grid_models"] = grids.get(label)
+    summary["open_loop"] = {r["label"]: {"mean_mm": r["mean_mm"], "std_mm": r["std_mm"]} for r in table}
+    summary["missing"] = [lab for lab, _ in kinds if lab not in results]
     if args.json is not None:
         write_atomic(args.json, json.dumps(summary, indent=2, default=float) + "\n")
     if args.plot is not None:
