@@ -64,6 +64,7 @@ def test_the_safeguard_rolls_out_afresh_beyond_the_tolerance():
     (dict(reuse_every=0), "reuse_every"), (dict(reuse_every=2.5), "reuse_every"),
     (dict(reuse_tol=-1.0), "reuse_tol"), (dict(reuse_tol=np.nan), "reuse_tol"),
     (dict(reuse_every=4, sensitivities="full"), "needs reuse_sensitivities=True"),
+    (dict(reuse_every=4, offset_free=True), "are not combined"),
 ])
 def test_bad_reuse_options_are_refused_by_name(kwargs, match):
     model = _model()
