@@ -9,8 +9,9 @@ import pytest
 from gnnmpc_lite import GNNConfig, GNNDynamics
 from gnnmpc_lite.graph import chain
 from gnnmpc_lite.io import load_model, save_model
-from gnnmpc_lite.sim.local_family import (LocalTrunkParams, input_map, local_trunk, local_trunk_mjcf,
-                                          node_attributes, rest_states, segment_ends)
+from gnnmpc_lite.sim.local_family import (N_ATTR, N_ATTR_V1, LocalTrunkParams, input_map, local_trunk,
+                                          local_trunk_mjcf, member_model, node_attributes, rest_states,
+                                          segment_ends)
 
 
 def _model(m):
@@ -131,12 +132,19 @@ def test_node_attributes_say_which_segments_pass_and_end():
     np.testing.assert_array_equal(a[:, 0], [1, 1, 1, 0, 0, 0, 0])
     np.testing.assert_array_equal(a[:, 4], [0, 0, 0, 0, 1, 0, 0])
     assert a[0, 6] == 1 and a[1:, 6].sum() == 0 and a[-1, 7] == 1 and a[:-1, 7].sum() == 0
+    # pre_s: the end pieces of segment s start at the disc above its end disc (discs 1, 3, 5 for ends 3, 5, 7)
+    assert a.shape == (7, N_ATTR) == (7, 11)
+    np.testing.assert_array_equal(a[:, 8:].T, [[0, 1, 0, 0, 0, 0, 0], [0, 0, 0, 1, 0, 0, 0], [0, 0, 0, 0, 0, 1, 0]])
+    np.testing.assert_array_equal(node_attributes(7, N_ATTR_V1), a[:, :8])  # the first table, for older models
+    assert node_attributes(1)[:, 8:].sum() == 0  # every segment ends at disc 0: its end pieces start at the base
     with pytest.raises(ValueError, match="n_node"):
         node_attributes(0)
+    with pytest.raises(ValueError, match="width"):
+        node_attributes(7, 9)
 
 
 def _attr_model(m=5, seed=0, attr_input=True):
-    cfg = GNNConfig(psi_hidden=(8,), msg_dim=4, phi_hidden=(16, 16), attr_dim=8, rest_offset=True,
+    cfg = GNNConfig(psi_hidden=(8,), msg_dim=4, phi_hidden=(16, 16), attr_dim=N_ATTR, rest_offset=True,
                     attr_input=attr_input)
     model = GNNDynamics.init(chain(m), 6, 0.01, cfg, seed=seed, node_attr=node_attributes(m),
                              node_rest=rest_states(m))
@@ -203,7 +211,7 @@ def test_shipped_family_model_transfers_to_a_100_disc_member():
 
     shipped = load_model(FAMILY_MODEL)
     m = 100
-    model = shipped.on_graph(chain(m), node_attributes(m), rest_states(m))
+    model = member_model(shipped, m)
     rho = np.abs(np.linalg.eigvals(model.linearize(rest_states(m)[None], np.zeros((1, 6))).sparse_A(0).toarray()))
     assert rho.max() <= 1 + 1e-3
     plant = local_trunk(m)

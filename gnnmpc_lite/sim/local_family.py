@@ -49,7 +49,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["FAMILY_MODEL", "LocalTrunkParams", "N_ATTR", "family_model", "input_map", "local_trunk",
+__all__ = ["FAMILY_MODEL", "LocalTrunkParams", "N_ATTR", "N_ATTR_V1", "family_model", "input_map", "local_trunk",
            "local_trunk_mjcf", "member_model", "node_attributes", "rest_states", "segment_ends"]
 
 #: The shipped family model (trained on members with M <= 30; ``benchmarks/local_family_training.py``).
@@ -57,7 +57,8 @@ FAMILY_MODEL = Path(__file__).resolve().parents[2] / "data" / "local_trunk_gnn.n
 
 SIDES = {"px": (1.0, 0.0), "nx": (-1.0, 0.0), "py": (0.0, 1.0), "ny": (0.0, -1.0)}
 _RING = ["px", "py", "nx", "ny"]  # the rim sites in angular order
-N_ATTR = 8  # pass_1..3, end_1..3, first, tip
+N_ATTR = 11  # pass_1..3, end_1..3, first, tip, pre_1..3
+N_ATTR_V1 = 8  # the first table (pass, end, first, tip), still accepted for models trained on it
 
 
 @dataclass(frozen=True)
@@ -129,21 +130,39 @@ def segment_ends(n_node: int) -> tuple:
     return tuple(math.ceil(s * m / 3) for s in (1, 2, 3))
 
 
-def node_attributes(n_node: int) -> np.ndarray:
-    """Static node attributes ``(M, 8)`` of the member: ``[pass_1..3, end_1..3, first, tip]`` (0 or 1).
+def node_attributes(n_node: int, width: int = N_ATTR) -> np.ndarray:
+    """Static node attributes ``(M, width)`` of the member: ``[pass_1..3, end_1..3, first, tip, pre_1..3]`` (0 or 1).
 
     ``pass_s``: segment ``s``'s tendons pass through (or end at) the disc; ``end_s``: they end at it;
-    ``first``: the disc is joined to the base; ``tip``: it is the last disc.
+    ``first``: the disc is joined to the base; ``tip``: it is the last disc; ``pre_s``: segment ``s``'s slanted end
+    pieces start at the disc (it is the one above the end disc, so it feels the end pieces' reaction, the input
+    that pulls the end disc sideways, and a different link below it than above).
+
+    Without ``pre_s`` the one-hop map is not a function of what a homogeneous GNN sees: the disc above an end disc
+    looks like any other passed disc, yet the input acts on it (measured: a linear per-node fit of the one-step
+    map reaches 1 - R^2 ~ 1e-3 on the lateral increments, a linear fit with the GNN's inputs 0.4 without ``pre_s``
+    and 0.01 with them).
+
+    Parameters
+    ----------
+    n_node : int
+        ``M >= 1``.
+    width : int
+        ``N_ATTR`` (11, default) or ``N_ATTR_V1`` (8: the first table, without ``pre_s``, for models trained on it).
     """
     m = _check_m(n_node)
+    if width not in (N_ATTR, N_ATTR_V1):
+        raise ValueError(f"`width` must be {N_ATTR} or {N_ATTR_V1}, got {width!r}")
     a = np.zeros((m, N_ATTR))
     k = np.arange(m)
     for s, e in enumerate(segment_ends(m)):
         a[:, s] = k < e
         a[e - 1, 3 + s] = 1.0
+        if e >= 2:  # the end pieces start at disc e - 2 (at the base when the segment ends at disc 0)
+            a[e - 2, 8 + s] = 1.0
     a[0, 6] = 1.0
     a[-1, 7] = 1.0
-    return a
+    return a[:, :width]
 
 
 def rest_states(n_node: int, params: LocalTrunkParams | None = None) -> np.ndarray:
@@ -286,7 +305,7 @@ def member_model(model, n_node: int):
 
     m = _check_m(n_node)
     cfg = model.config
-    return model.on_graph(chain(m), node_attributes(m) if cfg.attr_dim else None,
+    return model.on_graph(chain(m), node_attributes(m, cfg.attr_dim) if cfg.attr_dim else None,
                           rest_states(m) if cfg.rest_offset else None)
 
 
