@@ -143,6 +143,43 @@ def test_node_attributes_say_which_segments_pass_and_end():
         node_attributes(7, 9)
 
 
+def _one_step_fit_residual(xs, us, width):
+    """1 - R^2 of the lateral velocity increments of a least-squares fit *linear in what a homogeneous GNN sees*
+    (the node's deviation from rest, the sum of its edge differences, the input, its attributes and their products
+    with the input and with the two state features), on MuJoCo trajectories ``xs`` (T+1, M, 6) under ``us``."""
+    m = xs[0].shape[1]
+    x = np.concatenate([a[:-1] for a in xs]) - rest_states(m)  # (S, M, 6)
+    dv = np.concatenate([a[1:, :, 3:] - a[:-1, :, 3:] for a in xs])
+    u = np.concatenate(us)
+    g = chain(m)
+    lap = np.zeros_like(x)
+    np.add.at(lap, (slice(None), g.receivers), x[:, g.receivers] - x[:, g.senders])
+    a = np.broadcast_to(node_attributes(m, width), x.shape[:2] + (width,))
+    U = np.broadcast_to(u[:, None], x.shape[:2] + (6,))
+    feats = [x, lap, U, a, np.ones(x.shape[:2] + (1,))]
+    feats += [a[..., k:k + 1] * f for k in range(width) for f in (x, lap, U)]
+    F = np.concatenate(feats, axis=-1).reshape(-1, sum(f.shape[-1] for f in feats))
+    y = dv[..., :2].reshape(-1, 2)
+    sol, *_ = np.linalg.lstsq(F, y, rcond=None)
+    return float(np.max(np.mean((F @ sol - y) ** 2, axis=0) / y.var(axis=0)))
+
+
+def test_the_one_step_map_is_a_function_of_the_gnns_inputs_with_the_pre_end_attributes():
+    """Oracle: a per-node linear fit explains the lateral increments to 1 - R^2 ~ 1e-3 (docs). A fit with only what
+    a homogeneous GNN sees comes close with the full table, and fails without ``pre_s`` (the disc above an end disc
+    feels the end pieces' reaction but looks like any other passed disc)."""
+    from gnnmpc_lite.sim.excitation import quasi_periodic
+
+    plant = local_trunk(12)
+    xs, us = [], []
+    for seed in (1, 2):
+        u = quasi_periodic(250, plant.dt, plant.u_min, plant.u_max, seed)
+        xs.append(np.array([plant.reset()] + [plant.step(v) for v in u])), us.append(u)
+    with_pre, without = _one_step_fit_residual(xs, us, N_ATTR), _one_step_fit_residual(xs, us, N_ATTR_V1)
+    assert with_pre < 0.01, with_pre  # measured 0.001
+    assert without > 0.05 and without > 20 * with_pre, (without, with_pre)  # measured 0.15
+
+
 def _attr_model(m=5, seed=0, attr_input=True):
     cfg = GNNConfig(psi_hidden=(8,), msg_dim=4, phi_hidden=(16, 16), attr_dim=N_ATTR, rest_offset=True,
                     attr_input=attr_input)
