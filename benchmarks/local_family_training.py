@@ -46,21 +46,27 @@ def union_graph(sizes):
     return Graph(np.concatenate(s), np.concatenate(r), off)
 
 
-def collect_member(m: int, n_traj: int, steps: int, seed: int, kind: str, work: Path, log=print):
-    """Dataset of member ``m`` (cached under ``work``), trajectory ``i`` from seed ``seed + i``."""
+def collect_member(m: int, n_traj: int, steps: int, seed: int, kind: str, work: Path, log=print,
+                   start_perturbation: float = 0.0):
+    """Dataset of member ``m`` (cached under ``work``), trajectory ``i`` from seed ``seed + i``; with
+    ``start_perturbation > 0`` every trajectory starts from rest moved by i.i.d. N(0, sigma^2) per disc coordinate
+    (``sigma = start_perturbation`` m), which excites every mode (the axial zig-zag too) near rest."""
     from gnnmpc_lite.data import collect
     from gnnmpc_lite.sim.excitation import excitation_signal
     from gnnmpc_lite.sim.local_family import local_trunk
 
-    plant = local_trunk(m)
+    plant = local_trunk(m, reset_perturbation=start_perturbation * np.sqrt(3 * m))  # MujocoPlant: sigma / sqrt(n_joint)
     sig = excitation_signal(kind, plant.dt, plant.u_min, plant.u_max)
-    path = work / f"local_trunk_{m}_{kind}_{seed}_{steps}.npz"
+    tag = f"_p{start_perturbation:g}" if start_perturbation else ""
+    path = work / f"local_trunk_{m}_{kind}_{seed}_{steps}{tag}.npz"
     t0 = time.perf_counter()
     from dataclasses import asdict
 
     from gnnmpc_lite.sim.local_family import LocalTrunkParams
 
     meta = {"family": "local_trunk", "M": m, "kind": kind, "params": asdict(LocalTrunkParams())}  # resume check
+    if start_perturbation:
+        meta["start_perturbation"] = start_perturbation
     ds = collect(plant, sig, path, n_traj=n_traj, steps=steps, seed=seed, meta=meta)
     log(f"  member M={m}: {ds.n_traj} x {steps} steps ({kind}) in {time.perf_counter() - t0:.0f} s -> {path.name}")
     return ds
@@ -72,21 +78,23 @@ def member_model(model, m: int):
     return move(model, m)
 
 
-def spectral_radius_at_rest(model, m: int) -> float:
-    """:math:`\\rho(A)` of the ``m``-disc member's linearization at rest, zero input (dense up to 6M = 600, then the
-    eigenvalues nearest 1 by shift-invert)."""
+def spectral_radius_at_rest(model, m: int, dense_max: int = 600) -> float:
+    """:math:`\rho(A)` of the ``m``-disc member's linearization at rest, zero input: dense up to ``6M = dense_max``,
+    then the largest modulus among the eigenvalues nearest ``1`` and ``-1`` (shift-invert about each)."""
     import scipy.sparse.linalg as sla
 
     from gnnmpc_lite.sim.local_family import rest_states
 
     lin = model.linearize(rest_states(m)[None], np.zeros((1, model.nu)))
     A = lin.sparse_A(0)
-    if A.shape[0] <= 600:
+    if A.shape[0] <= dense_max:
         return float(np.max(np.abs(np.linalg.eigvals(A.toarray()))))
     # ARPACK's "largest modulus" does not converge on the clustered spectrum of a near-identity step; shift-invert
-    # about 1 finds the eigenvalues nearest 1, which are the largest for such a step (dense check up to M = 100)
-    vals = sla.eigs(A.tocsc(), k=12, sigma=1.0, return_eigenvectors=False, tol=1e-10, maxiter=20000)
-    return float(np.max(np.abs(vals)))
+    # finds the eigenvalues nearest a point. About 1 alone misses a flip mode (a real eigenvalue below -1, met in
+    # training), so about -1 too
+    A = A.tocsc()
+    vals = [sla.eigs(A, k=12, sigma=s, return_eigenvectors=False, tol=1e-8, maxiter=5000) for s in (1.0, -1.0)]
+    return float(np.max(np.abs(np.concatenate(vals))))
 
 
 def evaluate(model, sizes, n_runs: int, steps: int = 100, log=print) -> list[dict]:
@@ -130,7 +138,8 @@ def train(args, log=print):
     work.mkdir(parents=True, exist_ok=True)
     sizes = tuple(args.train_sizes)
     log(f"collecting members {sizes}: {args.n_traj} training + {args.n_val} validation trajectories of {args.steps} steps")
-    dss = [collect_member(m, args.n_traj + args.n_val, args.steps, args.seed, "mixed", work, log) for m in sizes]
+    dss = [collect_member(m, args.n_traj + args.n_val, args.steps, args.seed, "mixed", work, log,
+                          args.start_perturbation) for m in sizes]
     x = np.concatenate([d.x for d in dss], axis=2)  # (n, T+1, sum M, 6): the members side by side, same inputs
     u = dss[0].u
     for d in dss[1:]:
@@ -154,14 +163,20 @@ def train(args, log=print):
     va = Dataset(x[n_tr:], u[n_tr:], np.arange(args.n_val), dss[0].dt, {})
     cfg = TrainConfig(epochs=args.epochs, batch_size=args.batch_size, lr=args.lr, seed=args.seed,
                       rollout_steps=args.rollout_steps, rollout_weight=args.rollout_weight, patience=4,
-                      stop_patience=10)
+                      stop_patience=10, l2=args.l2)
     t0 = time.perf_counter()
     samples = one_step_samples(tr)
     weight = None  # fit's default: every node's own increment scale (train.node_weights)
     if args.pooled_weight:  # the paper's weight: one inverse variance per state component, pooled over nodes
         weight = 1.0 / np.maximum((samples[2] - samples[0]).reshape(-1, 6).var(axis=0), 1e-12)
+    if args.z_weight != 1.0:  # the axial components: MuJoCo's implicit damping makes them not quite one-hop local
+        from gnnmpc_lite.train import node_weights
+
+        weight = node_weights(samples[0], samples[2]) if weight is None else weight.copy()
+        weight[..., [2, 5]] *= args.z_weight
     hist = fit(model, *samples, config=cfg, val=one_step_samples(va), trajectories=(tr.x, tr.u),
-               val_trajectories=(va.x, va.u), weight=weight, log=lambda line: log("  " + line))
+               val_trajectories=(va.x, va.u), weight=weight, log=lambda line: log("  " + line),
+               normalize=args.init is None)  # a continued model keeps the feature scalings its weights were fitted to
     seconds = time.perf_counter() - t0
     m30 = member_model(model, max(sizes))
     off = sum(sizes[:-1])
@@ -218,6 +233,11 @@ def main(argv=None) -> int:
                     help="do not feed phi the attribute-input products (default: fed, GNNConfig.attr_input)")
     ap.add_argument("--pooled-weight", action="store_true",
                     help="loss weight pooled over nodes (the paper's) instead of per node (default: per node)")
+    ap.add_argument("--l2", type=float, default=1e-6, help="weight decay on the weight matrices (default 1e-6)")
+    ap.add_argument("--z-weight", type=float, default=1.0,
+                    help="factor on the loss weight of the axial (z) position and velocity (default 1.0)")
+    ap.add_argument("--start-perturbation", type=float, default=0.0,
+                    help="std (m) of each disc coordinate's offset from rest at the start of every trajectory (default 0)")
     ap.add_argument("--init", default=None, help="continue training this family model file (default: fresh weights)")
     args = ap.parse_args(argv)
     from gnnmpc_lite.io import load_model

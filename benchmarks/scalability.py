@@ -8,7 +8,8 @@ For every M: the local trunk family's member with M discs, every disc a node, si
 plus every node's velocity lightly weighted (``q_vel_total / M`` each), and a box on the end effector's position
 (``1.75 radius`` around its rest, the paper's state constraint). The end effector follows a circle of radius
 :func:`member_radius` (0.4 of the member's measured reach; the family's physics is local, so the reach is the same
-from M = 30 on), period 4 s; ``settle`` control steps, then ``steps`` timed ones. Both modes run on the same
+from M = 30 on), period 4 s, in the horizontal plane the bent tip sweeps (:func:`member_rise`: the slanted end
+pieces lift the tip quadratically in the input, so the rest height itself is out of reach); ``settle`` control steps, then ``steps`` timed ones. Both modes run on the same
 problem: ``sensitivities="frozen"`` (one stage of Jacobians, Toeplitz condensing) and ``"full"`` (every stage
 linearized, generic condenser).
 
@@ -75,6 +76,32 @@ def member_radius(M: int) -> float:
     return RADIUS_FRACTION * member_reach(M)
 
 
+def member_rise(M: int, radius: float) -> float:
+    """Height (m) by which the end effector rises when the last segment's pair alone holds it ``radius`` sideways
+    for 1 s (measured on ``min(M, 30)`` discs, like :func:`member_reach`): the circle's plane.
+
+    The tip cannot bend at its rest height: the slanted end pieces pull it up quadratically in the input (41 um at
+    a 0.76 mm offset, 5.3 % of that radius; the other segments' pairs raise it more for the same offset), so a
+    circle at the rest height leaves an error floor of about that size whatever the model. The library's
+    ``circle(arc=True)`` puts the path on the reachable surface of an inextensible constant-curvature trunk; this
+    is the same idea for this family, measured instead of modelled."""
+    from gnnmpc_lite.sim.local_family import local_trunk
+
+    def hold(a):
+        plant = local_trunk(min(M, 30))
+        x0 = plant.reset()
+        u = np.zeros(plant.nu)
+        u[4] = a
+        for _ in range(100):
+            x = plant.step(u)
+        return float(np.linalg.norm(x[-1, :2] - x0[-1, :2])), float(x[-1, 2] - x0[-1, 2])
+
+    u_max = float(local_trunk(1).u_max[4])
+    offset, _ = hold(u_max)
+    a = u_max * radius / offset  # the lateral offset is linear in the input to well below 1 %
+    return hold(a)[1]
+
+
 def make_controller(model, plant, ref, mode: str, radius: float, q_vel_total: float = 10.0):
     """The SQP-RTI controller of the module docstring (``TRUNK_TUNING`` scaled to the circle, light velocity
     weights, EE box)."""
@@ -116,7 +143,7 @@ def condense_side_by_side(ctrl, repeats: int = 5) -> tuple[float, float]:
     return out[0], out[1]
 
 
-def run_size(M: int, mode: str, steps: int, settle: int, model_path=None, radius=None) -> dict:
+def run_size(M: int, mode: str, steps: int, settle: int, model_path=None, radius=None, rise=None) -> dict:
     """One closed loop of ``settle + steps`` control steps on the MuJoCo member; the row for ``(M, mode)``."""
     from gnnmpc_lite.references import circle
     from gnnmpc_lite.sim.local_family import local_trunk
@@ -126,7 +153,9 @@ def run_size(M: int, mode: str, steps: int, settle: int, model_path=None, radius
     plant = local_trunk(M)
     dt = plant.dt
     radius = member_radius(M) if radius is None else radius
-    ref = circle(radius, PERIOD_S, rest_pose=plant.rest_state(), seconds=steps * dt, dt=dt, base=np.zeros(3))
+    rise = member_rise(M, radius) if rise is None else rise
+    center = plant.rest_state()[-1, :3] + np.array([0.0, 0.0, rise])  # the plane the bent tip sweeps (member_rise)
+    ref = circle(radius, PERIOD_S, center, rest_pose=plant.rest_state(), seconds=steps * dt, dt=dt, arc=False)
     ctrl = make_controller(model, plant, ref, mode, radius)
     step, plant_s = plant.step, []
 
@@ -138,7 +167,7 @@ def run_size(M: int, mode: str, steps: int, settle: int, model_path=None, radius
 
     plant.step = timed_step
     res = run_tracking(plant, ctrl, ref, steps * dt, settle_seconds=settle * dt, plan_every=0)
-    row = dict(M=M, mode=mode, plant="mujoco", steps=steps, radius_mm=1e3 * radius)
+    row = dict(M=M, mode=mode, plant="mujoco", steps=steps, radius_mm=1e3 * radius, rise_um=1e6 * rise)
     tim = {k: 1e3 * np.asarray(v)[-steps:] for k, v in res.timings.items()}
     for name, key in STAGES:
         row[f"{name}_ms"] = float(np.median(tim[key]))
@@ -163,8 +192,9 @@ def run(sizes=FULL_SIZES, steps: int = 100, settle: int = 50, modes=MODES, progr
         for mode in modes:
             t0 = time.perf_counter()
             if min(M, 30) not in radii:
-                radii[min(M, 30)] = member_radius(M)
-            rows.append(run_size(M, mode, steps, settle, model_path, radii[min(M, 30)]))
+                radius = member_radius(M)
+                radii[min(M, 30)] = radius, member_rise(M, radius)
+            rows.append(run_size(M, mode, steps, settle, model_path, *radii[min(M, 30)]))
             if progress is not None:
                 r = rows[-1]
                 progress(f"M={M:5d} {mode:>6} ({r['plant']}): total {r['total_ms']:.2f} ms, condense "

@@ -53,6 +53,15 @@ def test_summaries_table_csv_and_figure(rows, tmp_path, capsys):
     assert (tmp_path / "s.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
+def test_circle_plane_is_where_the_bent_tip_is():
+    """member_rise: the tip held sideways by the last segment's pair rises quadratically with the offset (the
+    slanted end pieces), so twice the radius lifts it about four times as high; the rest height is out of reach."""
+    r = bench.member_radius(30)
+    rise, rise2 = bench.member_rise(30, r), bench.member_rise(30, 2 * r)
+    assert 0.02 * r < rise < 0.2 * r  # measured 41 um at r = 0.76 mm: a floor of 5 % of r at the rest height
+    assert rise2 == pytest.approx(4 * rise, rel=0.05)
+
+
 def test_slope_and_frontier_on_known_rows():
     rows = [dict(M=m, mode="frozen", total_ms=0.05 * m, cpu_ms=0.05 * m, condense_ms=0.01 * m ** 1.5)
             for m in (1, 10, 100, 1000)]
