@@ -80,7 +80,7 @@ def member_model(model, m: int):
 
 def spectral_radius_at_rest(model, m: int, dense_max: int = 600) -> float:
     """:math:`\rho(A)` of the ``m``-disc member's linearization at rest, zero input: dense up to ``6M = dense_max``,
-    then the largest modulus among the eigenvalues nearest ``1`` and ``-1`` (shift-invert about each)."""
+    then ARPACK's largest modulus together with the eigenvalues nearest 1 (shift-invert)."""
     import scipy.sparse.linalg as sla
 
     from gnnmpc_lite.sim.local_family import rest_states
@@ -89,12 +89,16 @@ def spectral_radius_at_rest(model, m: int, dense_max: int = 600) -> float:
     A = lin.sparse_A(0)
     if A.shape[0] <= dense_max:
         return float(np.max(np.abs(np.linalg.eigvals(A.toarray()))))
-    # ARPACK's "largest modulus" does not converge on the clustered spectrum of a near-identity step; shift-invert
-    # finds the eigenvalues nearest a point. About 1 alone misses a flip mode (a real eigenvalue below -1, met in
-    # training), so about -1 too
+    # Largest modulus by ARPACK, which converges when one eigenvalue stands out (an unstable mode); on the clustered
+    # spectrum of a stable near-identity step it may not, so its converged part joins the eigenvalues nearest 1
+    # (shift-invert, which finds that cluster's top). Checked against the dense radius at M = 100.
     A = A.tocsc()
-    vals = [sla.eigs(A, k=12, sigma=s, return_eigenvectors=False, tol=1e-8, maxiter=5000) for s in (1.0, -1.0)]
-    return float(np.max(np.abs(np.concatenate(vals))))
+    try:
+        lm = sla.eigs(A, k=6, which="LM", ncv=64, return_eigenvectors=False, tol=1e-9, maxiter=200)
+    except sla.ArpackNoConvergence as err:
+        lm = err.eigenvalues
+    near1 = sla.eigs(A, k=12, sigma=1.0, return_eigenvectors=False, tol=1e-10, maxiter=20000)
+    return float(np.max(np.abs(np.concatenate([np.ravel(lm), near1]))))
 
 
 def evaluate(model, sizes, n_runs: int, steps: int = 100, log=print) -> list[dict]:

@@ -237,8 +237,9 @@ def test_save_load_roundtrip_with_attributes(tmp_path):
 
 
 @pytest.mark.xfail(strict=True, reason="issue 18 target not met by the shipped family model (docs/high_dimension.md): "
-                   "its 1 s error is ~0.44x the no-motion error (target 0.2x); strict, so "
-                   "shipping a model that meets the target makes this test fail until the mark is removed")
+                   "its 1 s error is ~0.44x the no-motion error (target 0.2x); the retrained candidates with the "
+                   "pre_s attributes reach 0.05-0.08x but their radius at rest is 1.007-1.06 (target 1 + 1e-3); "
+                   "strict, so shipping a model that meets both makes this test fail until the mark is removed")
 def test_shipped_family_model_transfers_to_a_100_disc_member():
     """Trained on members with M <= 30 only: at M = 100 (MuJoCo, held-out seed) the 1 s open-loop EE error is
     under a fifth of the no-motion error, and the linearization at rest is stable."""
@@ -267,7 +268,7 @@ def test_shipped_family_model_loads_on_any_member_with_its_attributes():
 
     shipped = load_model(FAMILY_MODEL)
     cfg = shipped.config
-    assert cfg.attr_dim == 8 and cfg.rest_offset and cfg.phi_hidden == (64, 64) and cfg.msg_dim == 16
+    assert cfg.attr_dim == N_ATTR_V1 and cfg.rest_offset and cfg.phi_hidden == (64, 64) and cfg.msg_dim == 16
     rng = np.random.default_rng(5)
     dx = rng.normal(scale=1e-4, size=(6, 6))  # a deviation on the last six discs only
     u = rng.uniform(-0.1, 0.1, 6)
@@ -277,3 +278,14 @@ def test_shipped_family_model_loads_on_any_member_with_its_attributes():
         x[-6:] += dx
         out[m] = family_model(m).step(x, u)[-5:] - rest_states(m)[-5:]
     np.testing.assert_allclose(out[300], out[30], rtol=0, atol=1e-12)
+
+
+def test_large_member_spectral_radius_matches_the_dense_one():
+    """The benchmark's sparse radius (used from M > 100) against dense eigenvalues at M = 100 (shipped model)."""
+    from benchmarks.local_family_training import spectral_radius_at_rest
+
+    from gnnmpc_lite.sim.local_family import family_model
+
+    model = family_model(100)
+    dense = spectral_radius_at_rest(model, 100)
+    assert spectral_radius_at_rest(model, 100, dense_max=0) == pytest.approx(dense, abs=1e-6)
