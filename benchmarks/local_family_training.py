@@ -18,6 +18,12 @@ Usage::
     python -m benchmarks.local_family_training --evaluate-only --model data/local_trunk_gnn.npz
     python -m benchmarks.local_family_training --phi 64 64 --psi 32 --msg 16 --out /tmp/small.npz
 
+The candidate ``data/local_trunk_gnn_candidate.npz`` (11 attributes, ``pre_s`` included; docs/high_dimension.md):
+stage 1 ``--epochs 70 --pooled-weight --out /tmp/s1.npz``, then each continuing the previous (``--init``) with
+``--pooled-weight`` and: ``--lr 5e-4 --l2 1e-4 --z-weight 0.3 --epochs 20``; ``--lr 5e-4 --l2 1e-3 --z-weight 0.3
+--epochs 20``; the same with ``--start-perturbation 1e-6 --epochs 10``; ``--lr 5e-4 --l2 1e-3 --start-perturbation
+1e-6 --epochs 10`` (the candidate).
+
 CPU heavy: run it with ``nice -n 10`` and single-threaded BLAS on a shared machine.
 """
 
