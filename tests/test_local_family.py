@@ -9,8 +9,9 @@ import pytest
 from gnnmpc_lite import GNNConfig, GNNDynamics
 from gnnmpc_lite.graph import chain
 from gnnmpc_lite.io import load_model, save_model
-from gnnmpc_lite.sim.local_family import (LocalTrunkParams, input_map, local_trunk, local_trunk_mjcf,
-                                          node_attributes, rest_states, segment_ends)
+from gnnmpc_lite.sim.local_family import (N_ATTR, N_ATTR_V1, LocalTrunkParams, input_map, local_trunk,
+                                          local_trunk_mjcf, member_model, node_attributes, rest_states,
+                                          segment_ends)
 
 
 def _model(m):
@@ -131,12 +132,56 @@ def test_node_attributes_say_which_segments_pass_and_end():
     np.testing.assert_array_equal(a[:, 0], [1, 1, 1, 0, 0, 0, 0])
     np.testing.assert_array_equal(a[:, 4], [0, 0, 0, 0, 1, 0, 0])
     assert a[0, 6] == 1 and a[1:, 6].sum() == 0 and a[-1, 7] == 1 and a[:-1, 7].sum() == 0
+    # pre_s: the end pieces of segment s start at the disc above its end disc (discs 1, 3, 5 for ends 3, 5, 7)
+    assert a.shape == (7, N_ATTR) == (7, 11)
+    np.testing.assert_array_equal(a[:, 8:].T, [[0, 1, 0, 0, 0, 0, 0], [0, 0, 0, 1, 0, 0, 0], [0, 0, 0, 0, 0, 1, 0]])
+    np.testing.assert_array_equal(node_attributes(7, N_ATTR_V1), a[:, :8])  # the first table, for older models
+    assert node_attributes(1)[:, 8:].sum() == 0  # every segment ends at disc 0: its end pieces start at the base
     with pytest.raises(ValueError, match="n_node"):
         node_attributes(0)
+    with pytest.raises(ValueError, match="width"):
+        node_attributes(7, 9)
+
+
+def _one_step_fit_residual(xs, us, width):
+    """1 - R^2 of the lateral velocity increments of a least-squares fit *linear in what a homogeneous GNN sees*
+    (the node's deviation from rest, the sum of its edge differences, the input, its attributes and their products
+    with the input and with the two state features), on MuJoCo trajectories ``xs`` (T+1, M, 6) under ``us``."""
+    m = xs[0].shape[1]
+    x = np.concatenate([a[:-1] for a in xs]) - rest_states(m)  # (S, M, 6)
+    dv = np.concatenate([a[1:, :, 3:] - a[:-1, :, 3:] for a in xs])
+    u = np.concatenate(us)
+    g = chain(m)
+    lap = np.zeros_like(x)
+    np.add.at(lap, (slice(None), g.receivers), x[:, g.receivers] - x[:, g.senders])
+    a = np.broadcast_to(node_attributes(m, width), x.shape[:2] + (width,))
+    U = np.broadcast_to(u[:, None], x.shape[:2] + (6,))
+    feats = [x, lap, U, a, np.ones(x.shape[:2] + (1,))]
+    feats += [a[..., k:k + 1] * f for k in range(width) for f in (x, lap, U)]
+    F = np.concatenate(feats, axis=-1).reshape(-1, sum(f.shape[-1] for f in feats))
+    y = dv[..., :2].reshape(-1, 2)
+    sol, *_ = np.linalg.lstsq(F, y, rcond=None)
+    return float(np.max(np.mean((F @ sol - y) ** 2, axis=0) / y.var(axis=0)))
+
+
+def test_the_one_step_map_is_a_function_of_the_gnns_inputs_with_the_pre_end_attributes():
+    """Oracle: a per-node linear fit explains the lateral increments to 1 - R^2 ~ 1e-3 (docs). A fit with only what
+    a homogeneous GNN sees comes close with the full table, and fails without ``pre_s`` (the disc above an end disc
+    feels the end pieces' reaction but looks like any other passed disc)."""
+    from gnnmpc_lite.sim.excitation import quasi_periodic
+
+    plant = local_trunk(12)
+    xs, us = [], []
+    for seed in (1, 2):
+        u = quasi_periodic(250, plant.dt, plant.u_min, plant.u_max, seed)
+        xs.append(np.array([plant.reset()] + [plant.step(v) for v in u])), us.append(u)
+    with_pre, without = _one_step_fit_residual(xs, us, N_ATTR), _one_step_fit_residual(xs, us, N_ATTR_V1)
+    assert with_pre < 0.01, with_pre  # measured 0.001
+    assert without > 0.05 and without > 20 * with_pre, (without, with_pre)  # measured 0.15
 
 
 def _attr_model(m=5, seed=0, attr_input=True):
-    cfg = GNNConfig(psi_hidden=(8,), msg_dim=4, phi_hidden=(16, 16), attr_dim=8, rest_offset=True,
+    cfg = GNNConfig(psi_hidden=(8,), msg_dim=4, phi_hidden=(16, 16), attr_dim=N_ATTR, rest_offset=True,
                     attr_input=attr_input)
     model = GNNDynamics.init(chain(m), 6, 0.01, cfg, seed=seed, node_attr=node_attributes(m),
                              node_rest=rest_states(m))
@@ -192,8 +237,9 @@ def test_save_load_roundtrip_with_attributes(tmp_path):
 
 
 @pytest.mark.xfail(strict=True, reason="issue 18 target not met by the shipped family model (docs/high_dimension.md): "
-                   "its 1 s error is ~0.44x the no-motion error (target 0.2x); strict, so "
-                   "shipping a model that meets the target makes this test fail until the mark is removed")
+                   "its 1 s error is ~0.44x the no-motion error (target 0.2x); the retrained candidates with the "
+                   "pre_s attributes reach 0.05-0.08x but their radius at rest is 1.007-1.06 (target 1 + 1e-3); "
+                   "strict, so shipping a model that meets both makes this test fail until the mark is removed")
 def test_shipped_family_model_transfers_to_a_100_disc_member():
     """Trained on members with M <= 30 only: at M = 100 (MuJoCo, held-out seed) the 1 s open-loop EE error is
     under a fifth of the no-motion error, and the linearization at rest is stable."""
@@ -203,7 +249,7 @@ def test_shipped_family_model_transfers_to_a_100_disc_member():
 
     shipped = load_model(FAMILY_MODEL)
     m = 100
-    model = shipped.on_graph(chain(m), node_attributes(m), rest_states(m))
+    model = member_model(shipped, m)
     rho = np.abs(np.linalg.eigvals(model.linearize(rest_states(m)[None], np.zeros((1, 6))).sparse_A(0).toarray()))
     assert rho.max() <= 1 + 1e-3
     plant = local_trunk(m)
@@ -222,7 +268,7 @@ def test_shipped_family_model_loads_on_any_member_with_its_attributes():
 
     shipped = load_model(FAMILY_MODEL)
     cfg = shipped.config
-    assert cfg.attr_dim == 8 and cfg.rest_offset and cfg.phi_hidden == (64, 64) and cfg.msg_dim == 16
+    assert cfg.attr_dim == N_ATTR_V1 and cfg.rest_offset and cfg.phi_hidden == (64, 64) and cfg.msg_dim == 16
     rng = np.random.default_rng(5)
     dx = rng.normal(scale=1e-4, size=(6, 6))  # a deviation on the last six discs only
     u = rng.uniform(-0.1, 0.1, 6)
@@ -232,3 +278,14 @@ def test_shipped_family_model_loads_on_any_member_with_its_attributes():
         x[-6:] += dx
         out[m] = family_model(m).step(x, u)[-5:] - rest_states(m)[-5:]
     np.testing.assert_allclose(out[300], out[30], rtol=0, atol=1e-12)
+
+
+def test_large_member_spectral_radius_matches_the_dense_one():
+    """The benchmark's sparse radius (used from M > 100) against dense eigenvalues at M = 100 (shipped model)."""
+    from benchmarks.local_family_training import spectral_radius_at_rest
+
+    from gnnmpc_lite.sim.local_family import family_model
+
+    model = family_model(100)
+    dense = spectral_radius_at_rest(model, 100)
+    assert spectral_radius_at_rest(model, 100, dense_max=0) == pytest.approx(dense, abs=1e-6)
