@@ -173,7 +173,7 @@ def train(args, log=print):
     va = Dataset(x[n_tr:], u[n_tr:], np.arange(args.n_val), dss[0].dt, {})
     cfg = TrainConfig(epochs=args.epochs, batch_size=args.batch_size, lr=args.lr, seed=args.seed,
                       rollout_steps=args.rollout_steps, rollout_weight=args.rollout_weight, patience=4,
-                      stop_patience=10, l2=args.l2)
+                      stop_patience=10, l2=args.l2, stability_weight=args.stability_weight)
     t0 = time.perf_counter()
     samples = one_step_samples(tr)
     weight = None  # fit's default: every node's own increment scale (train.node_weights)
@@ -186,7 +186,8 @@ def train(args, log=print):
         weight[..., [2, 5]] *= args.z_weight
     hist = fit(model, *samples, config=cfg, val=one_step_samples(va), trajectories=(tr.x, tr.u),
                val_trajectories=(va.x, va.u), weight=weight, log=lambda line: log("  " + line),
-               normalize=args.init is None)  # a continued model keeps the feature scalings its weights were fitted to
+               normalize=args.init is None,  # a continued model keeps the feature scalings its weights were fitted to
+               rest=rest if args.stability_weight > 0 else None)
     seconds = time.perf_counter() - t0
     m30 = member_model(model, max(sizes))
     off = sum(sizes[:-1])
@@ -249,6 +250,9 @@ def main(argv=None) -> int:
     ap.add_argument("--start-perturbation", type=float, default=0.0,
                     help="std (m) of each disc coordinate's offset from rest at the start of every trajectory (default 0)")
     ap.add_argument("--init", default=None, help="continue training this family model file (default: fresh weights)")
+    ap.add_argument("--stability-weight", type=float, default=0.0,
+                    help="weight of the rest-stability penalty (gnnmpc_lite.train_stability) on the stacked members' "
+                         "rest linearization (default 0: off)")
     args = ap.parse_args(argv)
     from gnnmpc_lite.io import load_model
 
