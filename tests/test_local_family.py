@@ -236,10 +236,6 @@ def test_save_load_roundtrip_with_attributes(tmp_path):
     np.testing.assert_array_equal(back.step(x, u), model.step(x, u))
 
 
-@pytest.mark.xfail(strict=True, reason="issue 18 target not met by the shipped family model (docs/high_dimension.md): "
-                   "its 1 s error is ~0.44x the no-motion error (target 0.2x); the retrained candidates with the "
-                   "pre_s attributes reach 0.05-0.08x but their radius at rest is 1.007-1.06 (target 1 + 1e-3); "
-                   "strict, so shipping a model that meets both makes this test fail until the mark is removed")
 def test_shipped_family_model_transfers_to_a_100_disc_member():
     """Trained on members with M <= 30 only: at M = 100 (MuJoCo, held-out seed) the 1 s open-loop EE error is
     under a fifth of the no-motion error, and the linearization at rest is stable."""
@@ -268,7 +264,7 @@ def test_shipped_family_model_loads_on_any_member_with_its_attributes():
 
     shipped = load_model(FAMILY_MODEL)
     cfg = shipped.config
-    assert cfg.attr_dim == N_ATTR_V1 and cfg.rest_offset and cfg.phi_hidden == (64, 64) and cfg.msg_dim == 16
+    assert cfg.attr_dim == N_ATTR and cfg.rest_offset and cfg.phi_hidden == (64, 64) and cfg.msg_dim == 16
     rng = np.random.default_rng(5)
     dx = rng.normal(scale=1e-4, size=(6, 6))  # a deviation on the last six discs only
     u = rng.uniform(-0.1, 0.1, 6)
