@@ -173,7 +173,8 @@ def train(args, log=print):
     va = Dataset(x[n_tr:], u[n_tr:], np.arange(args.n_val), dss[0].dt, {})
     cfg = TrainConfig(epochs=args.epochs, batch_size=args.batch_size, lr=args.lr, seed=args.seed,
                       rollout_steps=args.rollout_steps, rollout_weight=args.rollout_weight, patience=4,
-                      stop_patience=10, l2=args.l2, stability_weight=args.stability_weight)
+                      stop_patience=10, l2=args.l2, stability_weight=args.stability_weight,
+                      stability_bound=args.stability_bound)
     t0 = time.perf_counter()
     samples = one_step_samples(tr)
     weight = None  # fit's default: every node's own increment scale (train.node_weights)
@@ -253,6 +254,9 @@ def main(argv=None) -> int:
     ap.add_argument("--stability-weight", type=float, default=0.0,
                     help="weight of the rest-stability penalty (gnnmpc_lite.train_stability) on the stacked members' "
                          "rest linearization (default 0: off)")
+    ap.add_argument("--stability-bound", type=float, default=1.0,
+                    help="radius the penalty pushes the stacked members' rest eigenvalues inside (default 1.0); below 1 "
+                         "it leaves a margin for the longer members")
     args = ap.parse_args(argv)
     from gnnmpc_lite.io import load_model
 
