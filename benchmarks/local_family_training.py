@@ -22,7 +22,9 @@ The candidate ``data/local_trunk_gnn_candidate.npz`` (11 attributes, ``pre_s`` i
 stage 1 ``--epochs 70 --pooled-weight --out /tmp/s1.npz``, then each continuing the previous (``--init``) with
 ``--pooled-weight`` and: ``--lr 5e-4 --l2 1e-4 --z-weight 0.3 --epochs 20``; ``--lr 5e-4 --l2 1e-3 --z-weight 0.3
 --epochs 20``; the same with ``--start-perturbation 1e-6 --epochs 10``; ``--lr 5e-4 --l2 1e-3 --start-perturbation
-1e-6 --epochs 10`` (the candidate).
+1e-6 --epochs 10`` (the candidate). The shipped ``data/local_trunk_gnn.npz`` continues the candidate with the
+rest-stability penalty: ``--pooled-weight --lr 5e-4 --l2 1e-3 --start-perturbation 1e-6 --stability-weight 1000
+--epochs 10``, then ``--lr 3e-4 --epochs 6 --stability-bound 0.985`` (the same options otherwise).
 
 CPU heavy: run it with ``nice -n 10`` and single-threaded BLAS on a shared machine.
 """
