@@ -42,6 +42,7 @@ import numpy as np
 
 from ._checks import as_float_array, as_int
 from .gnn_config import NX, GNNConfig, Normalization
+from .gnn_fold import Folded, aggregate, build_fold, fold_factors, unfold_grads
 from .gnn_jacobian import frozen_blocks, jacobian_blocks
 from .gnn_predict import Predictor
 from .graph import Graph
@@ -54,43 +55,6 @@ __all__ = ["GNNConfig", "GNNDynamics", "Normalization"]
 
 _PARAMETERS = ("psi", "phi", "norm", "dt", "graph", "node_attr", "node_rest", "forward_dtype")
 _FORWARD_DTYPES = ("float64", "float32")
-_TINY = np.finfo(np.float64).tiny  # smallest normal float64; below it, a weight contributes < 1e-300  # assigning any of these drops the folded networks
-
-
-@dataclass(frozen=True, eq=False)
-class _Folded:
-    """The networks with the normalisation multiplied in: raw ``e``, ``[x, m, u]`` in, raw :math:`\\Delta v` out."""
-
-    psi: MLP
-    phi: MLP
-    diff: object  # x (..., M, 6) -> edge differences x_recv - x_send (..., E, 6)
-    sum: object  # messages (..., E, k) -> per-node sums (..., M, k)
-
-
-def _fold_mlp(net: MLP, r, mu_r, out_scale=None, out_shift=None) -> MLP:
-    """``net`` applied to ``(z - mu) * r`` (``mu_r = mu * r``), its output mapped to ``out * out_scale + out_shift``."""
-    W, b = [w.copy() for w in net.weights], [v.copy() for v in net.biases]
-    b[0] = b[0] - mu_r @ W[0]
-    W[0] = W[0] * r[:, None]
-    if out_scale is not None:
-        W[-1] = W[-1] * out_scale
-        b[-1] = b[-1] * out_scale + out_shift
-    for a in W + b:  # subnormal weights (dead units after l2 decay) change nothing but make BLAS ~3x slower
-        a[np.abs(a) < _TINY] = 0.0
-    folded = object.__new__(MLP)  # trusted: derived from a validated MLP (may be non-finite mid-divergence)
-    folded.weights, folded.biases = W, b
-    return folded
-
-
-def _unfold_grads(grads, r, mu_r, out_scale=None) -> list:
-    """Gradients of the folded MLP's parameters -> gradients of the stored ones (chain rule of :func:`_fold_mlp`)."""
-    g = list(grads)
-    if out_scale is not None:
-        g[-2], g[-1] = g[-2] * out_scale, g[-1] * out_scale
-    g[0] = r[:, None] * g[0] - np.outer(mu_r, g[1])
-    return g
-
-
 @dataclass(eq=False)
 class GNNDynamics:
     """The GNN dynamics model :math:`x_{k+1} = F(x_k, u_k)` on a fixed graph.
@@ -245,7 +209,7 @@ class GNNDynamics:
         return pred
 
     # ------------------------------------------------------------------ the one forward implementation
-    def folded(self) -> _Folded:
+    def folded(self) -> Folded:
         """The networks with the normalisation folded in (built once, cached until the parameters change).
 
         ``psi``: raw edge difference ``e (..., E, 6)`` -> message; ``phi``: raw ``[x, m, u, a]`` -> raw
@@ -258,43 +222,16 @@ class GNNDynamics:
         return fold
 
     def _fold_factors(self):
-        """``(r, mu_r)`` of psi's and phi's inputs: normalised input = raw * r - mu_r."""
-        nm, k = self.norm, self.psi.n_out
-        r_psi = 1.0 / nm.e_std
-        n_a = self.config.attr_dim  # attributes enter phi as given (choose them O(1)); products a u / sigma_u
-        r_prod = np.tile(1.0 / nm.u_std, n_a) if self.config.attr_input else np.zeros(0)
-        r_phi = np.concatenate([1.0 / nm.x_std, np.ones(k), 1.0 / nm.u_std, np.ones(n_a), r_prod])
-        mu_phi = np.concatenate([nm.x_mean, np.zeros(k), nm.u_mean, np.zeros(n_a + r_prod.size)])
-        return (r_psi, nm.e_mean * r_psi), (r_phi, mu_phi * r_phi)
+        """``(r, mu_r)`` of psi's and phi's inputs (:func:`~gnnmpc_lite.gnn_fold.fold_factors`)."""
+        return fold_factors(self.norm, self.psi.n_out, self.config)
 
-    def _build_fold(self) -> _Folded:
-        g, nm = self.graph, self.norm
-        (r_psi, mu_psi), (r_phi, mu_phi) = self._fold_factors()
-        psi = _fold_mlp(self.psi, r_psi, mu_psi)
-        phi = _fold_mlp(self.phi, r_phi, mu_phi, nm.dv_std, nm.dv_mean)
-        m, e = g.n_node, g.n_edge
-        if e == 0:
-            diff = lambda x: np.zeros(x.shape[:-2] + (0, NX))  # noqa: E731
-            summ = lambda msg: np.zeros(msg.shape[:-2] + (m, msg.shape[-1]))  # noqa: E731
-        elif m * e <= 4096:  # small graphs: dense incidence matrices, one matmul each
-            Dm = np.zeros((e, m))
-            Dm[np.arange(e), g.receivers] += 1.0
-            Dm[np.arange(e), g.senders] -= 1.0
-            Sm = np.zeros((m, e))
-            Sm[g.receivers, np.arange(e)] = 1.0
-            diff, summ = Dm.__matmul__, Sm.__matmul__
-        else:
-            diff = lambda x: x[..., g.receivers, :] - x[..., g.senders, :]  # noqa: E731
-            summ = self.aggregate
-        return _Folded(psi, phi, diff, summ)
+    def _build_fold(self) -> Folded:
+        return build_fold(self.psi, self.phi, self.norm, self.config, self.graph)
 
     def aggregate(self, msg):
         r"""Sum per-edge rows ``(..., E, k)`` over the incoming edges of each node -> ``(..., M, k)``
-        (:math:`m^i = \sum_{j \in \mathcal N(i)} \psi(e^{ij})`, and the same sum for Jacobian rows)."""
-        _, edge, mask = self.graph.neighbour_table()
-        if edge.shape[1] == 0:
-            return np.zeros(msg.shape[:-2] + (self.graph.n_node, msg.shape[-1]))
-        return np.einsum("...mdk,md->...mk", msg[..., edge, :], mask.astype(msg.dtype))
+        (:func:`gnnmpc_lite.gnn_fold.aggregate` on this model's graph)."""
+        return aggregate(self.graph, msg)
 
     def forward_pass(self, x, u, keep: bool = False, out=None):
         """:meth:`forward` without the input checks (for callers that checked once: training, Jacobians).
@@ -374,14 +311,14 @@ class GNNDynamics:
         if g.n_edge:
             d_msg = d_z[..., g.receivers, NX:NX + k]  # each edge's message feeds only its receiver's sum
             psi_grads, d_e = f.psi.backward(psi_acts, d_msg, need_input=need_x)
-            psi_grads = _unfold_grads(psi_grads, r_psi, mu_psi)
+            psi_grads = unfold_grads(psi_grads, r_psi, mu_psi)
             if need_x:  # e = x[receivers] - x[senders]: scatter-add with both signs, node axis first
                 d_xt, d_et = np.moveaxis(d_x, -2, 0), np.moveaxis(d_e, -2, 0)
                 np.add.at(d_xt, g.receivers, d_et)
                 np.subtract.at(d_xt, g.senders, d_et)
         else:
             psi_grads = [np.zeros_like(p) for p in self.psi.params]
-        grads = psi_grads + _unfold_grads(phi_grads, r_phi, mu_phi, self.norm.dv_std)
+        grads = psi_grads + unfold_grads(phi_grads, r_phi, mu_phi, self.norm.dv_std)
         return (grads, d_x) if need_x else grads
 
     def _check(self, x, u, batched: bool = True):
