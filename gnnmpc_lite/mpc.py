@@ -173,7 +173,6 @@ class SQPRTIController:
         if not isinstance(reuse_sensitivities, (bool, np.bool_)):
             raise TypeError(f"`reuse_sensitivities` must be a bool, got {type(reuse_sensitivities).__name__}")
         self.reuse_sensitivities = bool(reuse_sensitivities)
-        self._kept_lin = None  # the last linearization (kept sensitivities for reused nominals)
         if self.nominal_source.every > 1 and sensitivities == "full" and not reuse_sensitivities:
             raise ValueError(f"`reuse_every`={reuse_every} with sensitivities='full' needs reuse_sensitivities=True "
                              f"(re-linearizing every stage runs a forward pass at every stage anyway)")
@@ -246,7 +245,6 @@ class SQPRTIController:
         self._last_parts = None
         self._prepared = None  # (step, prepared QP, u_hat, lin, x_ref, rows, cost) for the next feedback
         self.nominal_source.forget()
-        self._kept_lin = None
         self._log.clear()
         if getattr(self, "disturbance", None) is not None:
             self.disturbance.reset()
@@ -338,16 +336,9 @@ class SQPRTIController:
         reuse = self.nominal_source.every > 1 and (self.sensitivities == "frozen" or self.u_plan is not None)
         if reuse:  # rollout reuse (nominal.py): the kept linearization is shifted when the nominal was
             u_shift = np.zeros(self._shape) if self.u_plan is None else self._shifted_plan()
-            prev_lin, self._kept_lin = self._kept_lin, None  # kept only once this step's is known finite
-            x_hat, u_hat = self.nominal_source.nominal(self.model, x0, u_shift)
-            t1 = time.perf_counter()
-            keep = self.reuse_sensitivities and self.nominal_source.was_reused and prev_lin is not None
-            if self.sensitivities == "frozen":
-                lin = prev_lin.with_nominal(x_hat, u_hat, shifted=True) if keep else \
-                    self.model.linearize_frozen(x_hat, u_hat)
-            else:  # full: the previous stages shifted, one new stage linearized
-                lin = prev_lin.shifted(self.model.linearize(x_hat[-2:-1], u_hat[-1:])) if keep else \
-                    self.model.linearize(x_hat[:-1], u_hat)
+            x_hat, u_hat, lin, seconds = self.nominal_source.linearized(self.model, x0, u_shift, self.sensitivities,
+                                                                        self.reuse_sensitivities)
+            t1 = t0 + seconds
         elif self.sensitivities == "frozen":  # a real rollout from the first step on, then one stage of Jacobians
             u_hat = np.zeros(self._shape) if self.u_plan is None else self._shifted_plan()
             x_hat = self.model.rollout(x0, u_hat)
@@ -367,7 +358,7 @@ class SQPRTIController:
         if not (np.all(np.isfinite(x_hat)) and np.all(np.isfinite(lin.c))):
             raise NonFiniteError("the model's nominal rollout or linearization is not finite")
         if reuse:
-            self._kept_lin = lin
+            self.nominal_source.keep_linearization(lin)
         return x_hat, u_hat, lin
 
     def step(self, x) -> np.ndarray:

@@ -27,6 +27,8 @@ sensitivities are then those of a state at most ``every - 1`` steps old, the sam
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 
 from ._checks import as_int
@@ -64,8 +66,8 @@ class NominalSource:
         self.forget()
 
     def forget(self) -> None:
-        """Drop the stored nominal: the next one is a fresh rollout."""
-        self._last, self._age = None, 0
+        """Drop the stored nominal and its linearization: the next one is a fresh rollout."""
+        self._last, self._age, self._lin = None, 0, None
 
     @property
     def last(self) -> tuple[np.ndarray, np.ndarray] | None:
@@ -100,3 +102,28 @@ class NominalSource:
             self.was_reused = False
         self._last = (x_hat, u_hat)
         return x_hat, u_hat
+
+    def linearized(self, model, x0, u_shift, sensitivities: str, keep: bool):
+        r"""Steps 1-2 with rollout reuse: ``(x_hat, u_hat, lin, seconds)`` (``seconds``: the nominal's wall time).
+
+        ``keep`` (the controller's ``reuse_sensitivities``) reuses the linearization of the last nominal for a
+        reused one. Frozen: :math:`A, B` kept, the offsets shifted
+        (:meth:`~gnnmpc_lite.linear.LinearGraphDynamics.with_nominal`); full: the stages shifted and one new stage
+        linearized (:meth:`~gnnmpc_lite.linear.LinearGraphDynamics.shifted`). The linearization is kept for the
+        next step only once the caller has found it finite (:meth:`keep_linearization`).
+        """
+        prev, self._lin = self._lin, None
+        t0 = time.perf_counter()
+        x_hat, u_hat = self.nominal(model, x0, u_shift)
+        seconds = time.perf_counter() - t0
+        keep = keep and self.was_reused and prev is not None
+        if sensitivities == "frozen":
+            lin = prev.with_nominal(x_hat, u_hat, shifted=True) if keep else model.linearize_frozen(x_hat, u_hat)
+        else:  # full: the previous stages shifted, one new stage linearized
+            lin = prev.shifted(model.linearize(x_hat[-2:-1], u_hat[-1:])) if keep else \
+                model.linearize(x_hat[:-1], u_hat)
+        return x_hat, u_hat, lin, seconds
+
+    def keep_linearization(self, lin) -> None:
+        """Keep ``lin``, the (finite) linearization of the last nominal, for :meth:`linearized`."""
+        self._lin = lin
