@@ -19,6 +19,16 @@ def _model(M=4, nu=2, seed=0):
     return GNNDynamics.init(chain(M), nu, 0.01, seed=seed)
 
 
+def _mismatched_loop(**options):
+    """``(model, plant, controller, x0)``: a 4-node model controlled on another GNN as the plant, with ``options``."""
+    model, plant = _model(), _model(seed=7)
+    ocp = tracking_ocp(6, 4, 2, q_pos=50.0, q_vel=0.5, r=0.1, u_min=-np.ones(2), u_max=np.ones(2))
+    ref = np.tile(0.02 * np.random.default_rng(1).standard_normal((1, 4, 6)), (60, 1, 1))
+    ctrl = SQPRTIController(model, ocp, solver=QPSolver(TIGHT), reuse_tol=1.0, **options)
+    ctrl.set_reference(ref)
+    return model, plant, ctrl, 0.01 * np.random.default_rng(2).standard_normal((4, 6))
+
+
 def test_reuse_shifts_the_last_nominal_and_adds_one_model_step():
     model = _model()
     rng = np.random.default_rng(0)
@@ -79,13 +89,7 @@ def test_bad_reuse_options_are_refused_by_name(kwargs, match):
 def test_a_reused_step_solves_the_oracle_qp_of_its_linearization(rti, keep):
     """On a mismatched plant, reused steps' QPs equal ``condense(last_lin, last_ocp, x)``, and the frozen
     linearization of the reused nominal reproduces that nominal at its inputs (the offsets keep it exactly)."""
-    model, plant = _model(), _model(seed=7)
-    ocp = tracking_ocp(6, 4, 2, q_pos=50.0, q_vel=0.5, r=0.1, u_min=-np.ones(2), u_max=np.ones(2))
-    ref = np.tile(0.02 * np.random.default_rng(1).standard_normal((1, 4, 6)), (60, 1, 1))
-    ctrl = SQPRTIController(model, ocp, solver=QPSolver(TIGHT), sensitivities="frozen", rti=rti, reuse_every=5,
-                            reuse_tol=1.0, reuse_sensitivities=keep)
-    ctrl.set_reference(ref)
-    x = 0.01 * np.random.default_rng(2).standard_normal((4, 6))
+    model, plant, ctrl, x = _mismatched_loop(sensitivities="frozen", rti=rti, reuse_every=5, reuse_sensitivities=keep)
     checked, A_prev = 0, None
     for step in range(8):
         reused_before = ctrl.nominal_source.reused
@@ -151,13 +155,7 @@ def test_shifted_offsets_equal_the_recomputed_ones():
 def test_full_sensitivities_kept_are_the_linearization_along_the_reused_nominal(rti):
     """Full sensitivities with reuse: the previous stages shifted plus one new stage is exactly ``linearize``
     along the reused nominal, and the QP is the oracle's at that linearization."""
-    model, plant = _model(), _model(seed=7)
-    ocp = tracking_ocp(6, 4, 2, q_pos=50.0, q_vel=0.5, r=0.1, u_min=-np.ones(2), u_max=np.ones(2))
-    ref = np.tile(0.02 * np.random.default_rng(1).standard_normal((1, 4, 6)), (60, 1, 1))
-    ctrl = SQPRTIController(model, ocp, solver=QPSolver(TIGHT), sensitivities="full", rti=rti, reuse_every=4,
-                            reuse_tol=1.0, reuse_sensitivities=True)
-    ctrl.set_reference(ref)
-    x = 0.01 * np.random.default_rng(2).standard_normal((4, 6))
+    model, plant, ctrl, x = _mismatched_loop(sensitivities="full", rti=rti, reuse_every=4, reuse_sensitivities=True)
     checked = 0
     for step in range(9):
         ctrl.step(x)
