@@ -58,10 +58,12 @@ SETTLE_SECONDS = 1.0
 TRAIN_SEED, EVAL_SEED, RUN_SEED = 1000, 5000, 7
 
 
-def profile_plant(seed):
+def profile_plant(seed, profile=None):
+    """The ``hil`` profile's plant (``profile``: a :class:`~gnnmpc_lite.hardware.profile.HILProfile`, default the
+    documented one), seeded."""
     from gnnmpc_lite.hardware.profile import hil_profile
 
-    return hil_profile(seed=seed)[0]
+    return hil_profile(profile, seed=seed)[0]
 
 
 def collect_data(path, n_traj, seconds, seed, log):
@@ -101,9 +103,10 @@ def train_gnn(ds, epochs, quick, log):
     return best[2], rows
 
 
-def run(model, shape, seconds, tuning, offset_free, radius_mm, period, seed, plan_every=20):
-    """One closed-loop run on a fresh profile plant; returns ``(summary, TrackingResult)``."""
-    plant = profile_plant(seed)
+def run(model, shape, seconds, tuning, offset_free, radius_mm, period, seed, plan_every=20, profile=None):
+    """One closed-loop run on a fresh profile plant (``profile``: default the documented one); returns
+    ``(summary, TrackingResult)``."""
+    plant = profile_plant(seed, profile)
     try:
         ref = make_reference(shape, radius_mm, period, seconds, plant.rest_state(), plant.dt,
                              base=plant.base_position, orientation=plant.base_orientation)

@@ -66,8 +66,9 @@ def cmd_bench(args) -> int:
                                 "`pip install -e .`)")
     if args.which is None:
         print("benchmarks (run one with `gnnmpc-lite bench NAME [--help | --quick | ...]`):")
+        width = max(map(len, names)) + 2
         for name, doc in names.items():
-            print(f"  {name:<14}{doc}")
+            print(f"  {name:<{width}}{doc}")
         return 0
     if args.which not in names:
         raise ValueError(f"unknown benchmark {args.which!r}; expected one of {', '.join(names)}")

@@ -157,3 +157,24 @@ def test_profile_closed_loop_sees_no_swapped_marker():
     truth = plant.true_state()[:, :3]
     meas = gate.read()[0]
     assert np.max(np.linalg.norm(meas - truth, axis=1)) < 0.005
+
+
+def test_ablation_rows_switch_off_exactly_the_named_effect():
+    """benchmarks.hil_ablation: each row differs from the full profile in its effect's fields only, set to IDEAL's."""
+    import dataclasses
+
+    from benchmarks.hil_ablation import EFFECTS, profiles
+    from gnnmpc_lite.hardware.profile import IDEAL, HILProfile
+
+    rows = profiles()
+    full = HILProfile()
+    assert rows["full profile (Table II)"] == full and rows["every effect off"] == IDEAL
+    names = [f.name for f in dataclasses.fields(HILProfile)]
+    for effect, fields in EFFECTS.items():
+        prof = rows[f"without {effect}"]
+        changed = {n for n in names if getattr(prof, n) != getattr(full, n)}
+        assert changed == set(fields), (effect, changed)
+        assert all(getattr(prof, n) == getattr(IDEAL, n) for n in fields)
+    # every effect IDEAL switches off is covered by one row (the gate and the rate stay: they are not effects)
+    covered = {f for fields in EFFECTS.values() for f in fields}
+    assert covered == {n for n in names if getattr(IDEAL, n) != getattr(full, n)} - {"outlier_gate"}

@@ -1,0 +1,165 @@
+"""Which hardware effect costs which model: Table II's circle on the ``hil`` profile with one effect removed at a time.
+
+Table II (:mod:`benchmarks.hardware_table`) puts every model at 4.3-6.3 mm on the hardware-like profile, the GNN
+last. This ablation says where those millimetres come from. Each shipped ``hil`` model (``data/hil_*.npz``, trained
+through the robot interface on the full profile) runs the Table II circle (40 mm, period 10 s, one period after a
+1 s settle, plant seed 7, the tuning Table II chose for it, stored in ``data/hardware_table.json``) on
+
+* the full profile (Table II's plant),
+* the full profile with one effect switched off (:data:`EFFECTS`: each a set of
+  :class:`~gnnmpc_lite.hardware.profile.HILProfile` fields set to their ideal value),
+* every effect off (:data:`~gnnmpc_lite.hardware.profile.IDEAL`).
+
+The models are not retrained: the question is what each effect does to a model that was fit with it present.
+Reported per model and effect: the mean end-effector error (true simulator state) and its change against the
+full profile, in mm and in percent. ``--offset-free`` runs the offset-free rows instead.
+
+Run ``python -m benchmarks.hil_ablation [--models GNN,Koopman] [--json PATH] [--plot PATH]``; ``--seconds 2``
+for a smoke run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+
+from benchmarks._timing import dgemm_gflops
+from benchmarks.hardware_table import KINDS, RUN_SEED, run
+
+from gnnmpc_lite.cli import HelpFormatter
+from gnnmpc_lite.io import write_atomic
+from gnnmpc_lite.tracking import blas_threads
+
+ROOT = Path(__file__).resolve().parents[1]
+#: One effect switched off: the :class:`HILProfile` fields set to their value in ``IDEAL``.
+EFFECTS = {
+    "servo lag and speed limit": ("servo_tau", "servo_max_rpm"),
+    "spool backlash": ("backlash_deg",),
+    "tendon slack": ("tendon_slack_mm",),
+    "sheath friction": ("sheath_friction_n",),
+    "payload": ("payload_extra_kg",),
+    "latency": ("latency_steps",),
+    "mocap faults": ("mocap_noise", "mocap_jitter", "mocap_drop", "mocap_swap"),
+}
+
+
+def profiles() -> dict:
+    """``{row label: HILProfile}``: the full profile, each effect off, every effect off."""
+    from gnnmpc_lite.hardware.profile import IDEAL, HILProfile
+
+    full = HILProfile()
+    rows = {"full profile (Table II)": full}
+    for name, fields in EFFECTS.items():
+        rows[f"without {name}"] = full.replace(**{f: getattr(IDEAL, f) for f in fields})
+    rows["every effect off"] = IDEAL
+    return rows
+
+
+def ablate(labels, seconds: float, offset_free: bool, log=print) -> dict:
+    """``{model: {row: summary}}`` of the circle runs (module docstring)."""
+    from gnnmpc_lite.baselines.files import load_any
+
+    table = json.loads((ROOT / "data" / "hardware_table.json").read_text())
+    out = {}
+    for label, kind in KINDS:
+        if label not in labels:
+            continue
+        model = load_any(ROOT / "data" / f"hil_{kind}.npz")
+        tuning = table["models"][label]["tuning"]
+        out[label] = {}
+        for row, prof in profiles().items():
+            t0 = time.perf_counter()
+            with blas_threads(1):
+                s, _ = run(model, "circle", seconds, tuning, offset_free, 40.0, 10.0, RUN_SEED, plan_every=0,
+                           profile=prof)
+            out[label][row] = {k: s[k] for k in ("mean_error_mm", "max_error_mm", "mean_xy_error_mm",
+                                                 "mean_z_error_mm", "qp_failures")}
+            log(f"{label:<15} {row:<34} mean {s['mean_error_mm']:6.2f} mm  max {s['max_error_mm']:6.2f} mm  "
+                f"QP fails {s['qp_failures']}  [{time.perf_counter() - t0:.0f} s]")
+    return out
+
+
+def markdown(res: dict) -> str:
+    """Rows: profiles; columns: models, each ``mean mm (change vs full)``."""
+    labels = list(res)
+    rows = list(next(iter(res.values())))
+    lines = ["| plant | " + " | ".join(labels) + " |", "| --- |" + " --- |" * len(labels)]
+    for row in rows:
+        cells = []
+        for lab in labels:
+            full = res[lab][rows[0]]["mean_error_mm"]
+            m = res[lab][row]["mean_error_mm"]
+            cells.append(f"{m:.2f}" if row == rows[0] else f"{m:.2f} ({m - full:+.2f}, {100 * (m - full) / full:+.0f} %)")
+        lines.append(f"| {row} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def plot(res: dict, path: Path) -> None:
+    """Grouped bars: the change of the mean error when each effect is removed, per model."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    labels = list(res)
+    rows = list(next(iter(res.values())))[1:]
+    fig, ax = plt.subplots(figsize=(9, 4.2))
+    width = 0.8 / len(labels)
+    for i, lab in enumerate(labels):
+        full = res[lab][list(res[lab])[0]]["mean_error_mm"]
+        ax.bar(np.arange(len(rows)) + i * width, [res[lab][r]["mean_error_mm"] - full for r in rows], width,
+               label=f"{lab} (full profile {full:.2f} mm)")
+    ax.axhline(0.0, color="k", lw=0.8)
+    ax.set_xticks(np.arange(len(rows)) + 0.4 - width / 2)
+    ax.set_xticklabels([r.replace("without ", "no ") for r in rows], rotation=25, ha="right")
+    ax.set_ylabel("change of mean EE error [mm]")
+    ax.set_title("Circle on the hil profile: one effect removed (negative: the effect cost that much)")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0], formatter_class=HelpFormatter)
+    ap.add_argument("--models", default="GNN,Koopman,SSM-optimal",
+                    help="comma-separated model labels of Table II (GNN, MLP, Koopman, SSM-orthogonal, SSM-optimal)")
+    ap.add_argument("--seconds", type=float, default=10.0, help="seconds of each circle run (Table II: 10)")
+    ap.add_argument("--offset-free", action="store_true", help="run with offset-free tracking (default: off)")
+    ap.add_argument("--json", type=Path, default=None, help="write the results here (default: none)")
+    ap.add_argument("--plot", type=Path, default=None, help="draw the bar chart here (default: none)")
+    a = ap.parse_args(argv)
+    known = [lab for lab, _ in KINDS]
+    labels = [s.strip() for s in a.models.split(",") if s.strip()]
+    bad = [lab for lab in labels if lab not in known]
+    if bad or not labels:
+        raise SystemExit(f"--models must name some of {known}, got {a.models!r}")
+    if not (math.isfinite(a.seconds) and a.seconds > 0):
+        raise SystemExit(f"--seconds must be a positive number, got {a.seconds}")
+    from gnnmpc_lite.outputs import SUMMARY_JSON, check_output_path
+
+    if a.json is not None:
+        check_output_path(a.json, own=SUMMARY_JSON, force=True)
+    if a.plot is not None:
+        check_output_path(a.plot, plot=True, force=True)
+    with blas_threads(1):
+        gflops = dgemm_gflops(1000, repeats=3)
+    print(f"dgemm {gflops:.1f} GFLOP/s (one thread)", flush=True)
+    res = ablate(labels, a.seconds, a.offset_free, log=lambda s: print(s, flush=True))
+    print(markdown(res))
+    if a.json is not None:
+        write_atomic(a.json, json.dumps({"dgemm_gflops": gflops, "seconds": a.seconds, "offset_free": a.offset_free,
+                                         "seed": RUN_SEED, "effects": EFFECTS, "results": res}, indent=2) + "\n")
+    if a.plot is not None:
+        plot(res, a.plot)
+        print(f"figure: {a.plot}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
