@@ -5,8 +5,8 @@ cached in ``--work`` (default ``out/hardware``, git-ignored; delete a file to re
 
 1. data: ``gnnmpc-lite collect --plant hil`` (the ``hil`` profile, :mod:`gnnmpc_lite.hardware.profile`, through
    ``TrunkRobot``, the fake XM540 bus, MuJoCo and the faulty mocap with its outlier gate): ``--n-traj``
-   trajectories of ``--traj-seconds`` s, mixed random-walk and quasi-periodic inputs (seed 1000 + i), plus 4 held-out
-   trajectories (seed 5000 + i);
+   trajectories of ``--traj-seconds`` s, mixed random-walk and quasi-periodic inputs (seed 1000 + i; ``--excitation``
+   picks one kind, as ``collect --kind``), plus 4 held-out trajectories of mixed inputs (seed 5000 + i);
 2. models, each selected by a grid on the same validation split (the mean 1 s open-loop end-effector RMSE on the
    last tenth of the trajectories, :mod:`gnnmpc_lite.baselines.grid`): GNN (:data:`GNN_GRID`, trained from
    scratch), MLP, Koopman, SSM-orthogonal, SSM-optimal;
@@ -66,16 +66,16 @@ def profile_plant(seed, profile=None):
     return hil_profile(profile, seed=seed)[0]
 
 
-def collect_data(path, n_traj, seconds, seed, log):
-    """``gnnmpc-lite collect --plant hil`` (the same call), resumable."""
+def collect_data(path, n_traj, seconds, seed, log, kind="mixed"):
+    """``gnnmpc-lite collect --plant hil --kind KIND`` (the same call), resumable."""
     from gnnmpc_lite.data import collect
     from gnnmpc_lite.sim.excitation import excitation_signal
 
     plant = profile_plant(seed)
-    signal = excitation_signal("mixed", plant.dt, plant.u_min, plant.u_max)
+    signal = excitation_signal(kind, plant.dt, plant.u_min, plant.u_max)
     t0 = time.perf_counter()
     ds = collect(plant, signal, path, n_traj=n_traj, steps=int(round(seconds / plant.dt)), seed=seed,
-                 meta={"kind": "mixed", "plant": "hil"},
+                 meta={"kind": kind, "plant": "hil"},
                  progress=lambda d, n, eta: log(f"  collect {path.name}: {d}/{n} ({time.perf_counter() - t0:.0f} s)"))
     plant.close()
     return ds
@@ -152,6 +152,10 @@ def main(argv=None) -> int:
     parser.add_argument("--n-traj", type=int, default=24, help="training trajectories (the paper: 50)")
     parser.add_argument("--traj-seconds", type=float, default=10.0, help="seconds per trajectory (the paper: 20)")
     parser.add_argument("--epochs", type=int, default=40, help="GNN training epochs per grid point")
+    parser.add_argument("--excitation", choices=("mixed", "random_walk", "quasi_periodic"), default="mixed",
+                        help="inputs of the training trajectories (the held-out ones stay mixed); the paper found "
+                             "random walks best for the GNN on hardware and quasi-periodic inputs for SSM (use a "
+                             "separate --work per excitation)")
     parser.add_argument("--seconds", type=float, default=10.0, help="seconds of each Table II run (one period)")
     parser.add_argument("--tune-seconds", type=float, default=3.0, help="seconds of each tuning run")
     parser.add_argument("--only", default=None, help="only the models whose label contains one of these comma-separated texts (their runs are cached; "
@@ -183,7 +187,8 @@ def main(argv=None) -> int:
     train_path, eval_path = args.work / "hil_train.npz", args.work / "hil_eval.npz"
     with blas_threads(1):
         for path, n, seed in ((train_path, args.n_traj, TRAIN_SEED), (eval_path, 2 if args.quick else 4, EVAL_SEED)):
-            collect_data(path, n, args.traj_seconds, seed, log)
+            kind = args.excitation if path == train_path else "mixed"  # one held-out set for every excitation
+            collect_data(path, n, args.traj_seconds, seed, log, kind)
     ds = load_dataset(train_path)
     from gnnmpc_lite.baselines.grid import select
     from gnnmpc_lite.baselines.table import format_table, table_one
@@ -261,6 +266,7 @@ def main(argv=None) -> int:
     log("Table II (hardware-like profile)\n" + "\n".join(lines))
     summary = {"dgemm_gflops": gflops, "seeds": {"train": TRAIN_SEED, "eval": EVAL_SEED, "runs": RUN_SEED},
                "profile": dataclasses.asdict(HILProfile()), "n_traj": args.n_traj, "traj_seconds": args.traj_seconds,
+               "excitation": args.excitation,
                "gnn_epochs": args.epochs, "seconds": args.seconds, "tuning_grid": TUNING_GRID, "gnn_grid": GNN_GRID,
                "paper": PAPER, "ssm_encoder_difference": ssm_diff, "models": {}, "improvement_pct": {}}
     if "GNN" in results and len(results) > 1:
