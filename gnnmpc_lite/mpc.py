@@ -324,42 +324,17 @@ class SQPRTIController:
         return np.concatenate([self.u_plan[1:], self.u_plan[-1:]], axis=0)
 
     def _nominal_and_linearization(self, x0, times):
-        """Steps 1-2, in one forward sweep when the model offers ``linearize_rollout``."""
-        t0 = time.perf_counter()
-        one_pass = getattr(self.model, "linearize_rollout", None)
-        if not getattr(self.condenser, "needs_linearization", True):  # the condenser holds its own prediction
+        """Steps 1-2 (:meth:`NominalSource.prediction <gnnmpc_lite.nominal.NominalSource.prediction>`); a condenser
+        that holds its own prediction gets only the nominal."""
+        if not getattr(self.condenser, "needs_linearization", True):
+            t0 = time.perf_counter()
             x_hat, u_hat = self.nominal(x0)
             times["shift"] += time.perf_counter() - t0
             if not np.all(np.isfinite(x_hat)):
                 raise NonFiniteError("the model's nominal rollout is not finite")
             return x_hat, u_hat, None
-        reuse = self.nominal_source.every > 1 and (self.sensitivities == "frozen" or self.u_plan is not None)
-        if reuse:  # rollout reuse (nominal.py): the kept linearization is shifted when the nominal was
-            u_shift = np.zeros(self._shape) if self.u_plan is None else self._shifted_plan()
-            x_hat, u_hat, lin, seconds = self.nominal_source.linearized(self.model, x0, u_shift, self.sensitivities,
-                                                                        self.reuse_sensitivities)
-            t1 = t0 + seconds
-        elif self.sensitivities == "frozen":  # a real rollout from the first step on, then one stage of Jacobians
-            u_hat = np.zeros(self._shape) if self.u_plan is None else self._shifted_plan()
-            x_hat = self.model.rollout(x0, u_hat)
-            t1 = time.perf_counter()
-            lin = self.model.linearize_frozen(x_hat, u_hat)
-        elif self.u_plan is not None and one_pass is not None:
-            u_hat = self._shifted_plan()
-            x_hat, lin = one_pass(x0, u_hat)
-            t1 = t0
-        else:
-            x_hat, u_hat = self.nominal(x0)
-            t1 = time.perf_counter()
-            lin = self.model.linearize(x_hat[:-1], u_hat)
-        t2 = time.perf_counter()
-        times["shift"] += t1 - t0  # added: the split controller times two phases in one step
-        times["linearize"] += t2 - t1
-        if not (np.all(np.isfinite(x_hat)) and np.all(np.isfinite(lin.c))):
-            raise NonFiniteError("the model's nominal rollout or linearization is not finite")
-        if reuse:
-            self.nominal_source.keep_linearization(lin)
-        return x_hat, u_hat, lin
+        return self.nominal_source.prediction(self.model, x0, self._shifted_plan(), self._shape, self.sensitivities,
+                                              self.reuse_sensitivities, times)
 
     def step(self, x) -> np.ndarray:
         r"""One control step: measurement ``x (M, nx)`` -> applied input ``(nu,)`` (always finite, within bounds).

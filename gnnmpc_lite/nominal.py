@@ -31,7 +31,7 @@ import time
 
 import numpy as np
 
-from ._checks import as_int
+from ._checks import NonFiniteError, as_int
 
 __all__ = ["NominalSource"]
 
@@ -127,3 +127,44 @@ class NominalSource:
     def keep_linearization(self, lin) -> None:
         """Keep ``lin``, the (finite) linearization of the last nominal, for :meth:`linearized`."""
         self._lin = lin
+
+    def prediction(self, model, x0, u_shift, shape, sensitivities: str, keep: bool, times: dict):
+        r"""Steps 1-2 of Algorithm 1 for the measurement ``x0 (M, nx)``: ``(x_hat (N+1, M, nx), u_hat (N, nu), lin)``.
+
+        ``u_shift (N, nu)`` is the previous plan shifted by a stage (``None`` before a plan: zeros of ``shape``).
+        With ``every > 1`` the nominal may be reused (:meth:`linearized`; ``keep`` keeps its linearization).
+        Otherwise, frozen sensitivities: a rollout of the shifted plan (of zeros at first) and
+        ``model.linearize_frozen``; full: ``model.linearize_rollout(x0, u_shift)`` in one sweep where the model
+        offers it, else a rollout (or :math:`\hat x_k = x_0, \hat u_k = 0` before a plan) and ``model.linearize``.
+        Adds the wall seconds of the rollout and of the linearization to ``times["shift"]`` and
+        ``times["linearize"]``; a non-finite nominal or offset raises :class:`~gnnmpc_lite._checks.NonFiniteError`.
+        """
+        t0 = time.perf_counter()
+        reuse = self.every > 1 and (sensitivities == "frozen" or u_shift is not None)
+        u_start = np.zeros(shape) if u_shift is None else u_shift
+        one_pass = getattr(model, "linearize_rollout", None)
+        if reuse:
+            x_hat, u_hat, lin, seconds = self.linearized(model, x0, u_start, sensitivities, keep)
+            t1 = t0 + seconds
+        elif sensitivities == "frozen":  # a real rollout from the first step on, then one stage of Jacobians
+            u_hat = u_start
+            x_hat = model.rollout(x0, u_hat)
+            t1 = time.perf_counter()
+            lin = model.linearize_frozen(x_hat, u_hat)
+        elif u_shift is not None and one_pass is not None:
+            u_hat = u_shift
+            x_hat, lin = one_pass(x0, u_hat)
+            t1 = t0
+        else:
+            u_hat = u_start
+            x_hat = np.broadcast_to(x0, (shape[0] + 1,) + x0.shape) if u_shift is None else model.rollout(x0, u_hat)
+            t1 = time.perf_counter()
+            lin = model.linearize(x_hat[:-1], u_hat)
+        t2 = time.perf_counter()
+        times["shift"] += t1 - t0  # added: the split controller times two phases in one step
+        times["linearize"] += t2 - t1
+        if not (np.all(np.isfinite(x_hat)) and np.all(np.isfinite(lin.c))):
+            raise NonFiniteError("the model's nominal rollout or linearization is not finite")
+        if reuse:
+            self.keep_linearization(lin)
+        return x_hat, u_hat, lin
