@@ -149,8 +149,8 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0], formatter_class=HelpFormatter)
     parser.add_argument("--work", type=Path, default=ROOT / "out" / "hardware",
                         help="folder for the dataset, the models and the cache of every stage")
-    parser.add_argument("--n-traj", type=int, default=24, help="training trajectories (the paper: 50)")
-    parser.add_argument("--traj-seconds", type=float, default=10.0, help="seconds per trajectory (the paper: 20)")
+    parser.add_argument("--n-traj", type=int, default=50, help="training trajectories (the paper's protocol)")
+    parser.add_argument("--traj-seconds", type=float, default=20.0, help="seconds per trajectory (the paper's protocol)")
     parser.add_argument("--epochs", type=int, default=40, help="GNN training epochs per grid point")
     parser.add_argument("--excitation", choices=("mixed", "random_walk", "quasi_periodic"), default="mixed",
                         help="inputs of the training trajectories (the held-out ones stay mixed); the paper found "
