@@ -312,8 +312,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--max-states", type=int, default=200, help="validation states linearized for the radii")
     p.add_argument("--no-store", action="store_true",
                    help="print only; do not store the report in MODEL (default: stored, atomically)")
+    p.add_argument("--plot", type=Path, default=None,
+                   help="write the report's figure here (.png, .pdf, .svg, ...): the open-loop end-effector error "
+                        "against the horizon over the --data windows, and the eigenvalues at rest against the unit "
+                        "circle (default: no plot)")
     p.add_argument("--force", action="store_true",
-                   help="store the report in a shipped model file in the checkout's data/ (default: refused)")
+                   help="store the report in a shipped model file in the checkout's data/, and replace a --plot "
+                        "file that matplotlib did not write (default: refused)")
     p.set_defaults(func=cmd_report)
 
     p = add("docs", "render the notebooks with their figures into docs/notebooks/")

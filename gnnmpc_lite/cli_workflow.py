@@ -214,13 +214,16 @@ def _is_trunk_data(ds) -> bool:
 
 def cmd_report(args) -> int:
     from .io import load_model, load_report, save_model
-    from .stability import rest_from_data, stability_report
+    from .stability import plot_stability, rest_from_data, stability_report
 
     path = Path(args.model)
     if args.max_states < 1:
         raise ValueError(f"`--max-states` must be >= 1, got {args.max_states}")
     if not path.is_file():
         raise FileNotFoundError(f"MODEL: no such model file: {path}")
+    plot = getattr(args, "plot", None)
+    if plot is not None:  # checked before any work, like every output path
+        check_output_path(plot, plot=True, force=args.force)
     model = load_model(path)  # a GNN model (the report linearizes it)
     store = not args.no_store
     if store:
@@ -249,6 +252,11 @@ def cmd_report(args) -> int:
             pass
         save_model(path, model, report=report)  # atomic: a temporary file renamed over the model
         print(f"stored in {path}" + ("" if old is None else " (replacing the report it held)"))
+    if plot is not None:
+        horizon = max(report.horizons_s, default=1.0)
+        plot_stability(model, rest, ds.x, ds.u, plot, horizon_s=horizon, tol=report.tol,
+                       title=f"{path.name} on {Path(args.data).name}")
+        print(f"wrote {plot}")
     return 0
 
 

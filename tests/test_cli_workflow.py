@@ -56,6 +56,22 @@ def test_train_init_continues_report_stores_and_evaluate_shows_paper_only_for_th
     assert stored.rmse_mean_mm == pytest.approx(ref.rmse_mean_mm, rel=1e-12) and "stored in" in out
     assert main(["report", str(DEFAULT_MODEL), "--data", str(DEFAULT_EVAL)]) == 2  # shipped: refused
     assert "--no-store" in capsys.readouterr().err
+    # report --plot: the figure is written (a bad suffix refused before any work); its error curve is Table I's
+    # RMSE per window when averaged over the steps
+    pytest.importorskip("matplotlib")
+    from gnnmpc_lite.data import open_loop_rmse, windows
+    from gnnmpc_lite.outputs import is_matplotlib_figure
+    from gnnmpc_lite.stability import open_loop_errors
+
+    assert main(["report", str(second), "--data", str(data), "--no-store", "--plot", str(tmp_path / "r.txt")]) == 2
+    assert "plot path" in capsys.readouterr().err and not (tmp_path / "r.txt").exists()
+    fig = tmp_path / "figs" / "report.png"
+    assert main(["report", str(second), "--data", str(data), "--no-store", "--max-states", "5",
+                 "--plot", str(fig)]) == 0
+    assert f"wrote {fig}" in capsys.readouterr().out and is_matplotlib_figure(fig)
+    err = open_loop_errors(b, ds.x, ds.u, 50)
+    assert err.shape == (4, 50)
+    assert np.sqrt(np.mean(err**2, axis=1)) == pytest.approx(open_loop_rmse(b, *windows(ds, 50)), rel=1e-12)
     # evaluate: the paper column only when the data come from the trunk
     assert main(["evaluate", "--model", str(second), "--data", str(data)]) == 0
     header = capsys.readouterr().out.splitlines()[0]
