@@ -4,17 +4,18 @@ Nothing here but ``gnnmpc-lite`` commands (the sequence of docs/training.md, "Tr
 order with their wall times; every output goes into ``--work`` (default ``asl_recipe/`` in the working directory),
 never into the checkout's ``data/``. Steps:
 
-1. ``collect --plant P --n-traj 30 --seconds 10`` (seeds 0-29): the training set;
+1. ``collect --plant P --n-traj 50 --seconds 20`` (seeds 0-49, ``collect``'s own defaults): the training set;
 2. ``collect --plant P --n-traj 2 --seconds 10 --seed 10000``: the held-out set (skipped with ``--eval FILE``);
-3. ``train --plant P --rollout-steps 10 --epochs 40 --stability-weight 1000 --time-budget 900``: the
+3. ``train --plant P --rollout-steps 10 --epochs 40 --stability-weight 1000 --time-budget 720``: the
    rest-stability penalty on (``gnnmpc_lite.train_stability``);
-   then ``train --init FIRST --lr 3e-4 --epochs 20 --time-budget 360`` (the same options): a second run at a
+   then ``train --init FIRST --lr 3e-4 --epochs 20 --time-budget 300`` (the same options): a second run at a
    lower step size from the first model (``--finetune-epochs 0`` skips it);
-4. ``report MODEL --plant P --data EVAL``: spectral radii and open-loop errors, stored in the model;
-5. ``track --plant P --model MODEL --radius-mm R --seconds 10``: the closed-loop circle, with its plot.
+4. ``report MODEL --plant P --data EVAL --plot report.png``: spectral radii and open-loop errors, stored in the
+   model, and their figure;
+5. ``track --plant P --model MODEL --radius-mm R --seconds 20``: the closed-loop circle, with its plot.
 
-``python -m benchmarks.asl_training --plant data/plants/trunk.json --radius-mm 40 --work trunk_recipe`` runs it on
-our own trunk. ``--quick`` shrinks every step to a smoke test (2 x 1 s, 1 epoch, 1 s of tracking).
+``python -m benchmarks.asl_training --plant data/plants/trunk.json --radius-mm 40 --eval data/trunk_eval.npz --work
+trunk_recipe`` runs it on our own trunk (docs/training.md, "Training on a new robot": about 11 min in all there). ``--quick`` shrinks every step to a smoke test (2 x 1 s, 1 epoch, 1 s of tracking).
 """
 
 from __future__ import annotations
@@ -53,7 +54,7 @@ def commands(a) -> list:
                                        "--lr", str(a.finetune_lr), "--stability-weight", str(a.stability_weight),
                                        "--time-budget", str(a.finetune_budget), "--eval", ev, "--out", model]))
     steps += [
-        ("report", ["report", model, "--plant", p, "--data", ev]),
+        ("report", ["report", model, "--plant", p, "--data", ev, "--plot", str(w / "report.png")]),
         ("track", ["track", "--plant", p, "--model", model, "--radius-mm", str(a.radius_mm), "--seconds",
                    str(track_s), "--json", str(w / "circle.json"), "--plot", str(w / "circle.png")]),
     ]
@@ -66,18 +67,18 @@ def main(argv=None) -> int:
     ap.add_argument("--work", type=Path, default=Path("asl_recipe"), help="folder of every output")
     ap.add_argument("--eval", type=Path, default=None,
                     help="held-out dataset (default: collected into --work, 2 x 10 s, seeds 10000-10001)")
-    ap.add_argument("--n-traj", type=int, default=30, help="training trajectories")
-    ap.add_argument("--seconds", type=float, default=10.0, help="seconds per training trajectory")
+    ap.add_argument("--n-traj", type=int, default=50, help="training trajectories")
+    ap.add_argument("--seconds", type=float, default=20.0, help="seconds per training trajectory")
     ap.add_argument("--epochs", type=int, default=40, help="maximum training epochs")
     ap.add_argument("--rollout-steps", type=int, default=10, help="H of the rollout loss")
     ap.add_argument("--stability-weight", type=float, default=1000.0, help="mu of the rest-stability penalty")
-    ap.add_argument("--time-budget", type=float, default=900.0, help="seconds of training at most")
+    ap.add_argument("--time-budget", type=float, default=720.0, help="seconds of training at most")
     ap.add_argument("--finetune-epochs", type=int, default=20,
                     help="epochs of the second run, `train --init` at --finetune-lr (0: no second run)")
     ap.add_argument("--finetune-lr", type=float, default=3e-4, help="Adam step size of the second run")
-    ap.add_argument("--finetune-budget", type=float, default=360.0, help="seconds of the second run at most")
+    ap.add_argument("--finetune-budget", type=float, default=300.0, help="seconds of the second run at most")
     ap.add_argument("--radius-mm", type=float, default=20.0, help="circle radius of the tracking step (mm)")
-    ap.add_argument("--track-seconds", type=float, default=10.0, help="seconds of circle tracking")
+    ap.add_argument("--track-seconds", type=float, default=20.0, help="seconds of circle tracking")
     ap.add_argument("--quick", action="store_true", help="smoke test: tiny data, 1 epoch, 1 s of tracking")
     a = ap.parse_args(argv)
     gflops = dgemm_gflops()
