@@ -178,3 +178,30 @@ def test_ablation_rows_switch_off_exactly_the_named_effect():
     # every effect IDEAL switches off is covered by one row (the gate and the rate stay: they are not effects)
     covered = {f for fields in EFFECTS.values() for f in fields}
     assert covered == {n for n in names if getattr(IDEAL, n) != getattr(full, n)} - {"outlier_gate"}
+
+
+def test_table_two_quick_run_assembles_every_model_and_the_improvement(tmp_path):
+    """benchmarks.hardware_table --quick (the CI version of Table II): collection through the robot, five models,
+    the runs and the table; the stored improvement is the table's own figures put into the formula."""
+    import json
+
+    from benchmarks.hardware_table import KINDS, RUN_SEED, TRAIN_SEED, main
+
+    out = tmp_path / "table.json"
+    assert main(["--quick", "--work", str(tmp_path / "work"), "--json", str(out)]) == 0
+    rec = json.loads(out.read_text())
+    labels = [lab for lab, _ in KINDS]
+    assert list(rec["models"]) == labels and rec["missing"] == []
+    assert rec["seeds"]["train"] == TRAIN_SEED and rec["seeds"]["runs"] == RUN_SEED
+    cases = ["circle", "circle offset-free", "figure8", "figure8 offset-free"]
+    for lab in labels:
+        for c in cases:
+            s = rec["models"][lab][c]
+            assert np.isfinite(s["mean_error_mm"]) and 0 < s["mean_error_mm"] <= s["max_error_mm"]
+            assert s["rejected_frames"] >= 0
+    for c in cases:
+        base = {lab: rec["models"][lab][c]["mean_error_mm"] for lab in labels[1:]}
+        best = min(base, key=base.get)
+        gnn = rec["models"]["GNN"][c]["mean_error_mm"]
+        assert rec["improvement_pct"][c]["best_baseline"] == best
+        assert rec["improvement_pct"][c]["pct"] == pytest.approx(100 * (base[best] - gnn) / base[best], rel=1e-12)
