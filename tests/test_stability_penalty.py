@@ -120,7 +120,9 @@ def test_time_budget_stops_early_and_keeps_the_best_epoch():
     x, u = rng.normal(size=(400, 3, 6)), rng.normal(size=(400, 2))
     y = x + 0.01 * rng.normal(size=x.shape)
     lines = []
-    hist = fit(model, x, u, y, config=TrainConfig(epochs=10_000, batch_size=16, time_budget=0.5), log=lines.append)
+    # no early stop: on a fast core the patience would end the run (about 50 epochs) before the budget does
+    config = TrainConfig(epochs=10_000, batch_size=16, time_budget=0.5, stop_patience=10_000)
+    hist = fit(model, x, u, y, config=config, log=lines.append)
     assert 1 <= len(hist.epoch) < 10_000 and "time budget" in hist.stopped
     assert any("ETA" in line for line in lines)
     # the model holds the best epoch's parameters: its validation loss (the split of fit, seed 0) is the minimum
