@@ -119,6 +119,12 @@ def track_main(args) -> dict:
     settle = duration(getattr(args, "settle", 2.0), "--settle", zero=True)
     if not (np.isfinite(args.period) and args.period > 0 and np.isfinite(args.radius_mm) and args.radius_mm > 0):
         raise ValueError(f"need a finite --period > 0 and --radius-mm > 0, got {args.period} and {args.radius_mm}")
+    tuning = {}
+    r = getattr(args, "input_weight", None)
+    if r is not None:
+        if not (np.isfinite(r) and r >= 0):
+            raise ValueError(f"`--input-weight` must be a finite number >= 0, got {r}")
+        tuning["r"] = float(r)
     model_path = Path(args.model)
     if not model_path.is_file():
         raise FileNotFoundError(f"model file not found: {model_path} (train one with `gnnmpc-lite train`)")
@@ -128,7 +134,8 @@ def track_main(args) -> dict:
         raise ValueError(f"model {model_path} has dt={model.dt} s but the plant steps dt={plant.dt} s")
     ref = make_reference(args.shape, args.radius_mm, args.period, seconds, plant.rest_state(), plant.dt,
                          base=plant.base_position, orientation=plant.base_orientation)
-    ctrl = controller_for(model, plant, ref, offset_free=True if getattr(args, "offset_free", False) else None)
+    ctrl = controller_for(model, plant, ref, offset_free=True if getattr(args, "offset_free", False) else None,
+                          **tuning)
     t0 = time.perf_counter()
 
     def progress(done, total):
@@ -240,6 +247,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--offset-free", action="store_true",
                    help="offset-free tracking: a constant disturbance estimated from the prediction errors "
                         "(gnnmpc_lite.offset_free; default: off)")
+    p.add_argument("--input-weight", type=float, default=None, metavar="R",
+                   help="input-level weight r of the OCP per mm^2 of input instead of the tuning's 1e-3; the "
+                        "trunk's height barely responds to the inputs at a fixed horizontal position, so "
+                        "offset-free tracking removes its vertical offset only with a small r, e.g. 1e-5 "
+                        "(docs/hardware_table.md; default: the tuning's)")
     p.add_argument("--force", action="store_true", help=FORCE_HELP)
     p.set_defaults(func=cmd_track)
 

@@ -273,3 +273,22 @@ def test_a_model_without_step_predicts_with_one_stage_of_its_rollout():
     est.observe(base.step(x, u) + d)
     np.testing.assert_allclose(est.w, d, atol=1e-15)
     np.testing.assert_allclose(est.rollout(x, np.tile(u, (3, 1)))[1], base.step(x, u) + d, atol=1e-15)
+
+
+def test_cli_circle_offset_free_with_a_small_input_weight_is_at_most_0_6x_the_default(tmp_path):
+    """Issue target: the 40 mm circle on TrunkSim with the shipped GNN, offset-free, at most 0.6x the default
+    controller's error on the same run. The trunk's height barely responds to the inputs at a fixed horizontal
+    position (docs/hardware_table.md), so the default input weight r = 1e-3 keeps the vertical offset and
+    offset-free alone cannot remove it (measured 0.534 vs 0.538 mm); with r = 1e-5 it does (0.169 mm)."""
+    import json
+
+    pytest.importorskip("mujoco")
+    from gnnmpc_lite.cli import main
+
+    runs = {}
+    for name, extra in (("default", []), ("offset-free, r = 1e-5", ["--offset-free", "--input-weight", "1e-5"])):
+        out = tmp_path / f"{len(runs)}.json"
+        assert main(["track", *extra, "--json", str(out)]) == 0
+        runs[name] = json.loads(out.read_text())["mean_error_mm"]
+    assert runs["offset-free, r = 1e-5"] <= 0.6 * runs["default"], runs
+    assert main(["track", "--input-weight", "-1", "--seconds", "0.1"]) == 2  # refused before any work
