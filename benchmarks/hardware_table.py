@@ -165,7 +165,7 @@ def main(argv=None) -> int:
                         help="only the table, JSON and figure from the models whose runs are cached (default: run "
                              "what is missing)")
     parser.add_argument("--json", type=Path, default=None, help="write every figure here (default: printed only)")
-    parser.add_argument("--plot", type=Path, default=None, help="write the tracking figure (PNG) here")
+    parser.add_argument("--plot", type=Path, default=None, help="write the tracking figure (PNG) here (default: no figure)")
     args = parser.parse_args(argv)
     from gnnmpc_lite.outputs import SUMMARY_JSON, check_output_path
 

@@ -93,7 +93,7 @@ def test_bench_without_a_name_lists_the_benchmarks_and_runs_none(capsys, monkeyp
 
 # Benchmarks whose options this branch owns; scalability, obstacles and step belong to other branches.
 OWN_BENCHMARKS = ("asl_training", "baselines", "family_cache", "hil", "linearize", "scaling", "tracking",
-                  "render_notebooks", "step", "rti", "hil_ablation")
+                  "render_notebooks", "step", "rti", "hil_ablation", "offset_free_circle", "hardware_table")
 
 
 @pytest.mark.parametrize("name", OWN_BENCHMARKS)
