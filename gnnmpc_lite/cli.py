@@ -38,6 +38,10 @@ __all__ = ["PLOT_FORMATS", "benchmark_names", "build_parser", "check_output_path
 ROOT = DATA.parent
 
 
+#: Short names of benchmarks (``gnnmpc-lite bench hardware`` is Table II, ``benchmarks/hardware_table.py``).
+BENCH_ALIASES = {"hardware": "hardware_table"}
+
+
 def benchmark_names() -> dict:
     """``{name: first line of its docstring}`` of every benchmark module (``benchmarks/NAME.py``, not ``_*``)."""
     import ast
@@ -70,9 +74,10 @@ def cmd_bench(args) -> int:
         for name, doc in names.items():
             print(f"  {name:<{width}}{doc}")
         return 0
-    if args.which not in names:
+    which = BENCH_ALIASES.get(args.which, args.which)
+    if which not in names:
         raise ValueError(f"unknown benchmark {args.which!r}; expected one of {', '.join(names)}")
-    return _run_module(f"benchmarks.{args.which}", args.rest)
+    return _run_module(f"benchmarks.{which}", args.rest)
 
 
 def _run_module(name: str, argv) -> int:
@@ -257,7 +262,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = add("bench", "run a benchmark script from benchmarks/ (without a name: list them)")
     p.add_argument("which", nargs="?", default=None, metavar="NAME",
-                   help="which benchmark, benchmarks/NAME.py (default: list the benchmarks)")
+                   help="which benchmark, benchmarks/NAME.py, or `hardware` for hardware_table (default: list the "
+                        "benchmarks)")
     p.add_argument("rest", nargs=argparse.REMAINDER, help="arguments passed to the script (e.g. --quick, --help)")
     p.set_defaults(func=cmd_bench)
 

@@ -91,6 +91,12 @@ def test_bench_without_a_name_lists_the_benchmarks_and_runs_none(capsys, monkeyp
     assert "unknown benchmark 'no_such_bench'" in capsys.readouterr().err
 
 
+def test_bench_hardware_is_table_two(capsys):
+    """The short name of the issue's command: `gnnmpc-lite bench hardware` runs benchmarks/hardware_table.py."""
+    assert main(["bench", "hardware", "--help"]) == 0
+    assert "Table II on the hardware-like trunk" in capsys.readouterr().out
+
+
 # Benchmarks whose options this branch owns; scalability, obstacles and step belong to other branches.
 OWN_BENCHMARKS = ("asl_training", "baselines", "family_cache", "hil", "linearize", "scaling", "tracking",
                   "render_notebooks", "step", "rti", "hil_ablation", "offset_free_circle", "hardware_table")
