@@ -29,7 +29,7 @@ from .._checks import as_float_array
 from ..graph import Graph
 from ..linear import LinearGraphDynamics
 from ..mlp import MLP
-from ..train import History, TrainConfig, train_loop
+from ..train_loop import History, TrainConfig, train_loop
 from ..protocols import NX
 
 __all__ = ["MLPDynamics", "complete_graph", "fit_mlp"]
