@@ -55,9 +55,8 @@ def run_case(model, shape, seconds, tuning, plan_every=20, radius_mm=40.0, perio
     res = run_tracking(plant, ctrl, ref, seconds, plan_every=plan_every)
     s = res.summary()
     s["cpu_median_ms"] = float(np.median(1e3 * res.timings["cpu"]))
-    d = res.x[:, res.node, :3] - res.x_ref[:, res.node, :3]
-    s["mean_xy_error_mm"] = float(np.mean(1e3 * np.hypot(d[:, 0], d[:, 1])))
-    s["mean_z_error_mm"] = float(np.mean(1e3 * np.abs(d[:, 2])))
+    parts = res.error_parts()
+    s.update(mean_xy_error_mm=parts["mean_xy_error_mm"], mean_z_error_mm=parts["mean_z_error_mm"])
     if not np.all(np.isfinite(res.x)):
         s["mean_error_mm"] = s["max_error_mm"] = float("inf")
     return s, res

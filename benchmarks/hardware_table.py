@@ -119,9 +119,8 @@ def run(model, shape, seconds, tuning, offset_free, radius_mm, period, seed, pla
     cpu = 1e3 * res.timings["cpu"]
     s.update(cpu_median_ms=float(np.median(cpu)), cpu_p95_ms=float(np.percentile(cpu, 95)),
              rejected_frames=int(plant.gate.rejected if plant.gate is not None else 0))
-    d = res.x[:, res.node, :3] - res.x_ref[:, res.node, :3]
-    s["mean_xy_error_mm"] = float(np.mean(1e3 * np.hypot(d[:, 0], d[:, 1])))
-    s["mean_z_error_mm"] = float(np.mean(1e3 * np.abs(d[:, 2])))
+    parts = res.error_parts()
+    s.update(mean_xy_error_mm=parts["mean_xy_error_mm"], mean_z_error_mm=parts["mean_z_error_mm"])
     return s, res
 
 

@@ -156,10 +156,7 @@ def circle(model, offset_free, gain: float, seconds: float, plot=None, title=Non
     finally:
         plant.close()
     s = res.summary()
-    d = 1e3 * (res.x[:, res.node, :3] - res.x_ref[:, res.node, :3])
-    s.update(mean_xy_error_mm=float(np.mean(np.hypot(d[:, 0], d[:, 1]))),
-             mean_z_error_mm=float(np.mean(np.abs(d[:, 2]))), mean_signed_z_mm=float(np.mean(d[:, 2])),
-             cpu_median_ms=float(np.median(1e3 * res.timings["cpu"])))
+    s.update(res.error_parts(), cpu_median_ms=float(np.median(1e3 * res.timings["cpu"])))
     if plot is not None:
         res.plot(plot, title=title)
     return s

@@ -23,7 +23,7 @@ from .mlp import MLP
 from .reports import StabilityReport
 
 __all__ = ["save_model", "load_model", "load_report", "save_arrays", "load_arrays", "read_scalar", "atomic_open",
-           "write_atomic", "MODEL_FORMAT", "MODEL_VERSION", "BASELINE_FORMATS", "model_kind"]
+           "write_atomic", "save_figure", "MODEL_FORMAT", "MODEL_VERSION", "BASELINE_FORMATS", "model_kind"]
 
 MODEL_FORMAT = "gnnmpc-lite/model"
 MODEL_VERSION = 1
@@ -64,6 +64,17 @@ def atomic_open(path, mode: str = "wb", **kwargs):
         if os.path.exists(tmp):
             os.unlink(tmp)
         raise
+
+
+def save_figure(fig, path, dpi: int = 120) -> Path:
+    """Save a matplotlib figure to ``path`` atomically (:func:`atomic_open`), the format from its suffix (PNG
+    without one), and close it; returns the path."""
+    import matplotlib.pyplot as plt
+
+    with atomic_open(path, "wb") as fh:
+        fig.savefig(fh, dpi=dpi, format=Path(path).suffix[1:] or "png")
+    plt.close(fig)
+    return Path(path)
 
 
 def write_atomic(path, data) -> Path:

@@ -19,8 +19,6 @@ the eigenvalues at rest (:func:`rest_eigenvalues`) against the unit circle (``gn
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 
 from ._checks import as_float_array
@@ -238,9 +236,7 @@ def plot_stability(model, rest, x_val, u_val, path=None, *, horizon_s: float = 1
         fig.suptitle(title)
     fig.tight_layout()
     if path is not None:
-        from .io import atomic_open
+        from .io import save_figure
 
-        with atomic_open(path, "wb") as fh:
-            fig.savefig(fh, dpi=120, format=Path(path).suffix[1:] or "png")
-        plt.close(fig)
+        save_figure(fig, path)
     return fig

@@ -86,8 +86,20 @@ class TrackingResult:
     @property
     def errors_mm(self) -> np.ndarray:
         """End-effector position error (mm), shape (T+1,)."""
-        d = self.x[:, self.node, :3] - self.x_ref[:, self.node, :3]
-        return 1e3 * np.linalg.norm(d, axis=1)
+        return 1e3 * np.linalg.norm(self.x[:, self.node, :3] - self.x_ref[:, self.node, :3], axis=1)
+
+    @property
+    def error_vectors_mm(self) -> np.ndarray:
+        """End-effector position minus reference (mm), shape (T+1, 3): its horizontal part is ``[:, :2]``, its
+        vertical part ``[:, 2]`` (a trunk's offset is mostly vertical)."""
+        return 1e3 * (self.x[:, self.node, :3] - self.x_ref[:, self.node, :3])
+
+    def error_parts(self) -> dict:
+        """Mean horizontal and vertical end-effector error (mm): ``mean_xy_error_mm``, ``mean_z_error_mm`` (of
+        ``|z|``) and ``mean_signed_z_mm``."""
+        d = self.error_vectors_mm
+        return {"mean_xy_error_mm": float(np.mean(np.hypot(d[:, 0], d[:, 1]))),
+                "mean_z_error_mm": float(np.mean(np.abs(d[:, 2]))), "mean_signed_z_mm": float(np.mean(d[:, 2]))}
 
     def summary(self) -> dict:
         """``mean_error_mm, max_error_mm, step_time_median_ms, step_time_p95_ms, step_time_max_ms, qp_failures``."""
@@ -129,7 +141,7 @@ class TrackingResult:
         ax.legend(loc="upper right", fontsize=8)
         s = self.summary()
         ax.set_title(f"end-effector error: mean {s['mean_error_mm']:.2f} mm, max {s['max_error_mm']:.2f} mm")
-        d = 1e3 * (self.x[:, i, :3] - self.x_ref[:, i, :3])
+        d = self.error_vectors_mm
         ax2.plot(self.t, self.errors_mm, color="C3", lw=1.0, label="3-D")
         ax2.plot(self.t, np.hypot(d[:, 0], d[:, 1]), color="C0", lw=0.8, alpha=0.8, label="horizontal (x, y)")
         ax2.plot(self.t, np.abs(d[:, 2]), color="C2", lw=0.8, alpha=0.8, label="vertical |z|")
@@ -143,11 +155,9 @@ class TrackingResult:
             fig.suptitle(title)
         fig.tight_layout()
         if path is not None:
-            from .io import atomic_open
+            from .io import save_figure
 
-            with atomic_open(path, "wb") as fh:
-                fig.savefig(fh, dpi=120, format=Path(path).suffix[1:] or "png")
-            plt.close(fig)
+            save_figure(fig, path)
         return fig
 
     def to_csv(self, path) -> Path:
