@@ -54,7 +54,7 @@ from .ocp import OCP
 from .offset_free import offset_free_model
 from .qp import QPSolver, QPStatus
 from .signals import low_pass, ocp_at, reference_window
-from .nominal import NominalSource
+from .nominal import NominalSource, shifted_plan_nominal
 from .steplog import DEFAULT_CAPACITY, StepLog
 from .terms import CostTerms, NodeRows
 
@@ -311,11 +311,7 @@ class SQPRTIController:
 
         Returns ``x_hat (N+1, M, nx)`` and ``u_hat (N, nu)``.
         """
-        N, nu = self._shape
-        if self.u_plan is None:
-            return np.broadcast_to(x0, (N + 1,) + x0.shape), np.zeros((N, nu))
-        u_hat = self._shifted_plan()
-        return self.model.rollout(x0, u_hat), u_hat
+        return shifted_plan_nominal(self.model, x0, self._shifted_plan(), self._shape)
 
     def _shifted_plan(self) -> np.ndarray | None:
         r""":math:`(u^*_1, \dots, u^*_{N-1}, u^*_{N-1})`, the previous plan shifted by one stage (``None`` without one)."""

@@ -33,7 +33,16 @@ import numpy as np
 
 from ._checks import NonFiniteError, as_int
 
-__all__ = ["NominalSource"]
+__all__ = ["NominalSource", "shifted_plan_nominal"]
+
+
+def shifted_plan_nominal(model, x0, u_shift, shape) -> tuple[np.ndarray, np.ndarray]:
+    r"""Step 1 without reuse: ``(x_hat (N+1, M, nx), u_hat (N, nu))``, the shifted plan ``u_shift (N, nu)`` rolled
+    out from ``x0 (M, nx)``, or :math:`\hat x_k = x_0, \hat u_k = 0` before a plan (``u_shift`` ``None``;
+    ``shape = (N, nu)``)."""
+    if u_shift is None:
+        return np.broadcast_to(x0, (shape[0] + 1,) + x0.shape), np.zeros(shape)
+    return model.rollout(x0, u_shift), u_shift
 
 
 class NominalSource:
@@ -156,8 +165,7 @@ class NominalSource:
             x_hat, lin = one_pass(x0, u_hat)
             t1 = t0
         else:
-            u_hat = u_start
-            x_hat = np.broadcast_to(x0, (shape[0] + 1,) + x0.shape) if u_shift is None else model.rollout(x0, u_hat)
+            x_hat, u_hat = shifted_plan_nominal(model, x0, u_shift, shape)
             t1 = time.perf_counter()
             lin = model.linearize(x_hat[:-1], u_hat)
         t2 = time.perf_counter()
