@@ -99,11 +99,13 @@ def markdown(res: dict) -> str:
     return "\n".join(lines)
 
 
-def plot(res: dict, path: Path) -> None:
-    """Grouped bars: the change of the mean error when each effect is removed, per model."""
+def plot(res: dict, path: Path | None = None):
+    """Grouped bars: the change of the mean error when each effect is removed, per model; saved to ``path`` (and
+    closed) if given; returns the figure."""
     import matplotlib
 
-    matplotlib.use("Agg")
+    if path is not None:
+        matplotlib.use("Agg", force=False)
     import matplotlib.pyplot as plt
 
     labels = list(res)
@@ -121,8 +123,11 @@ def plot(res: dict, path: Path) -> None:
     ax.set_title("Circle on the hil profile: one effect removed (negative: the effect cost that much)")
     ax.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    if path is not None:
+        from gnnmpc_lite.io import save_figure
+
+        save_figure(fig, path, dpi=110)
+    return fig
 
 
 def main(argv=None) -> int:
