@@ -37,6 +37,7 @@ import numpy as np
 from gnnmpc_lite.timing import dgemm_gflops
 
 from gnnmpc_lite.control.options import EXACT
+from gnnmpc_lite.control.tracking import PLAIN_TUNING
 from gnnmpc_lite.registry import controller_for, offset_free_for
 from gnnmpc_lite.baselines.files import save_baseline
 from gnnmpc_lite.registry import load_any
@@ -58,6 +59,9 @@ GNN_GRID = [dict(), dict(psi_hidden=(32, 32), msg_dim=16, phi_hidden=(64, 64))]
 TUNING_GRID = [{"q_pos": 1e4, "rate": 0.3},
                {"q_pos": 1e4, "rate": 0.3, "filter_time_constant": 0.24, "reference_shift": 19}]
 SETTLE_SECONDS = 1.0
+#: Table II's offset-free estimate gain and input weight: the models are compared under PLAIN_TUNING's r = 1e-3
+#: and gain 0.2, not the 4-node trunk's default controller (TRUNK_TUNING, TRUNK_OFFSET_FREE).
+OFFSET_FREE_GAIN = 0.2
 TRAIN_SEED, EVAL_SEED, RUN_SEED = 1000, 5000, 7
 
 
@@ -116,8 +120,8 @@ def run(model, shape, seconds, tuning, offset_free, radius_mm, period, seed, pla
         tuning = dict(tuning)
         options = EXACT.replace(**{k: tuning.pop(k) for k in ("filter_time_constant", "reference_shift") if k in tuning})
         if offset_free:
-            options = options.replace(offset_free=offset_free_for(model))
-        ctrl = controller_for(model, plant, ref, options=options, **tuning)
+            options = options.replace(offset_free=dataclasses.replace(offset_free_for(model), gain=OFFSET_FREE_GAIN))
+        ctrl = controller_for(model, plant, ref, options=options, **{"r": PLAIN_TUNING["r"], **tuning})
         res = run_tracking(plant, ctrl, ref, seconds, settle_seconds=SETTLE_SECONDS, plan_every=plan_every,
                            seed=seed)
     finally:

@@ -16,13 +16,14 @@ from __future__ import annotations
 
 from .control.member import member_controller
 from .control.offset_free import OffsetFree
-from .control.options import EXACT, Hooks, RTIOptions
-from .control.tracking import trunk_controller
+from .control.options import Hooks, RTIOptions
+from .control.tracking import TRUNK_OFFSET_FREE, trunk_controller
 from .data import DEFAULT_MODEL
 from .io import load_model, model_kind
 from .sim.local_family import FAMILY_MODEL, is_family_model, is_member, member_model
 
-__all__ = ["NODE_STATE_KINDS", "controller_for", "default_model", "load_any", "offset_free_for", "on_plant"]
+__all__ = ["NODE_STATE_KINDS", "controller_for", "default_model", "default_options", "load_any", "offset_free_for",
+           "on_plant"]
 
 #: Model kinds whose state is the plant's node states ``(M, 6)``.
 NODE_STATE_KINDS = ("gnn", "mlp")
@@ -87,16 +88,35 @@ def on_plant(model, plant, name: str = "the model"):
 
 def offset_free_for(model) -> OffsetFree:
     """The offset-free settings that suit ``model``'s state: a force per node (``mode="velocity"``) on node states,
-    an additive disturbance on the model's own state (``mode="state"``) for the delay models."""
-    return OffsetFree() if getattr(model, "kind", "gnn") in NODE_STATE_KINDS else OffsetFree(mode="state")
+    an additive disturbance on the model's own state (``mode="state"``) for the delay models; both with the gain
+    of :data:`~gnnmpc_lite.control.tracking.TRUNK_OFFSET_FREE`."""
+    if getattr(model, "kind", "gnn") in NODE_STATE_KINDS:
+        return TRUNK_OFFSET_FREE
+    return OffsetFree(mode="state", gain=TRUNK_OFFSET_FREE.gain)
 
 
-def controller_for(model, plant, reference, *, options: RTIOptions = EXACT, hooks: Hooks | None = None,
+def default_options(model, plant) -> RTIOptions:
+    """The controller options ``controller_for`` and ``gnnmpc-lite track`` use when none are given:
+    :func:`~gnnmpc_lite.control.options.options_for` (``EXACT``, or ``FAST`` for a GNN on many nodes), with
+    offset-free tracking (:func:`offset_free_for`) for a node-state model (GNN, MLP) on any plant but a member of
+    the local trunk family, whose tuning is stated without it (:mod:`gnnmpc_lite.control.member`). The delay
+    models (Koopman, SSM) keep it off: with it, Koopman's lifted condenser, which holds a constant prediction,
+    gives way to condensing every step through the lifted state (46 ms against 2 ms per step,
+    ``docs/results/baselines.md``)."""
+    from .control.options import options_for
+
+    options = options_for(model)
+    if is_member(plant) or getattr(model, "kind", "gnn") not in NODE_STATE_KINDS:
+        return options
+    return options.replace(offset_free=offset_free_for(model))
+
+
+def controller_for(model, plant, reference, *, options: RTIOptions | None = None, hooks: Hooks | None = None,
                    lifted_fast: bool = True, **tuning):
     r"""The trunk MPC for a model of any kind with :data:`~gnnmpc_lite.control.tracking.TRUNK_TUNING` (``tuning``
     overrides ``q_pos``, ``r``, ``rate``, ``horizon``, ``q_terminal``; ``q_vel`` for node-state models); on a member
     of the local trunk family, the member's tuning scaled to the reference's size
-    (:func:`~gnnmpc_lite.control.member.member_controller`).
+    (:func:`~gnnmpc_lite.control.member.member_controller`). ``options``: default :func:`default_options`.
 
     ``q_pos`` (1/m^2) weighs the end-effector position error for every kind: on the node state (GNN, MLP), on
     :math:`C z` (Koopman) or on the Gauss-Newton output (SSM). ``lifted_fast`` (Koopman only): condense once instead
@@ -107,6 +127,8 @@ def controller_for(model, plant, reference, *, options: RTIOptions = EXACT, hook
     SQPRTIController or DelayStateController
         Anything :func:`~gnnmpc_lite.control.tracking.run_tracking` drives.
     """
+    if options is None:
+        options = default_options(model, plant)
     if getattr(model, "kind", "gnn") in NODE_STATE_KINDS:
         if is_member(plant):
             return member_controller(model, plant, reference, options, hooks=hooks, **tuning)

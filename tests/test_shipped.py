@@ -28,9 +28,24 @@ def test_shipped_evaluation_set_is_100_one_second_windows_from_held_out_seeds():
     assert ev.seeds.min() >= 10_000  # training uses seeds 0..49
 
 
-def test_rmse_on_the_shipped_set_equals_the_readme_figure():
-    rmse = evaluate_rmse_mm(DEFAULT_MODEL, DEFAULT_EVAL)
-    match = re.search(r"shipped GNN[^|]*\|[^|]*\|\s*([\d.]+) ± ([\d.]+)", SHIPPED_DOC.read_text())
-    assert match, f"Table I row for the shipped GNN not found in {SHIPPED_DOC}"
+@pytest.mark.parametrize("label, path", [("shipped GNN", DEFAULT_MODEL),
+                                         ("one-step GNN", DEFAULT_MODEL.with_name("trunk_gnn_onestep.npz"))])
+def test_rmse_on_the_shipped_set_equals_the_documented_figure(label, path):
+    rmse = evaluate_rmse_mm(path, DEFAULT_EVAL)
+    match = re.search(label + r"[^|]*\|[^|]*\|\s*([\d.]+) ± ([\d.]+)", SHIPPED_DOC.read_text())
+    assert match, f"Table I row for the {label} not found in {SHIPPED_DOC}"
     assert rmse.size == 100
     assert f"{rmse.mean():.2f}" == match.group(1) and f"{rmse.std():.2f}" == match.group(2)
+
+
+def test_the_default_model_is_the_rollout_trained_one_and_stable_at_rest():
+    """The default is the better and stable of the two shipped trunk models: lower Table I error, and the rest
+    spectral radius of its linearization at most 1 (the one-step model's is 1.0014)."""
+    from gnnmpc_lite.sim.trunk import TrunkSim
+    from gnnmpc_lite.train.stability import rest_eigenvalues
+
+    onestep = DEFAULT_MODEL.with_name("trunk_gnn_onestep.npz")
+    assert evaluate_rmse_mm(DEFAULT_MODEL, DEFAULT_EVAL).mean() < 0.5 * evaluate_rmse_mm(onestep, DEFAULT_EVAL).mean()
+    rest = TrunkSim().rest_state()
+    assert np.abs(rest_eigenvalues(gl.load_model(DEFAULT_MODEL), rest)).max() <= 1.0
+    assert np.abs(rest_eigenvalues(gl.load_model(onestep), rest)).max() > 1.0 + 1e-3

@@ -190,14 +190,17 @@ def build_parser() -> argparse.ArgumentParser:
                         "(split RTI phases, frozen sensitivities, rollout reuse, DAQP, float32 predictions; "
                         "docs/guide/choose_the_levers.md) or 'auto': fast for a GNN on >= 30 nodes, exact otherwise "
                         "(gnnmpc_lite.control.options.options_for)")
-    p.add_argument("--offset-free", action="store_true",
+    p.add_argument("--offset-free", action=argparse.BooleanOptionalAction, default=None,
                    help="offset-free tracking: a constant disturbance estimated from the prediction errors "
-                        "(gnnmpc_lite.control.offset_free; default: off)")
+                        "(gnnmpc_lite.control.offset_free, gain TRUNK_OFFSET_FREE) (default: on for a GNN or MLP "
+                        "model, off for Koopman and SSM, on a member of the local trunk family and with a step "
+                        "that reuses its prediction (--step fast); gnnmpc_lite.registry.default_options)")
     p.add_argument("--input-weight", type=float, default=None, metavar="R",
-                   help="input-level weight r of the OCP per mm^2 of input instead of the tuning's 1e-3; the "
-                        "trunk's height barely responds to the inputs at a fixed horizontal position, so "
-                        "offset-free tracking removes its vertical offset only with a small r, e.g. 1e-5 "
-                        "(docs/hardware_table.md; default: the tuning's)")
+                   help="input-level weight r of the OCP, per squared fraction of the input range (per mm^2 on an "
+                        "input of half-range 8 mm, TrunkSim's), instead of TRUNK_TUNING's 3e-6; the trunk's "
+                        "height barely responds to the inputs at a fixed horizontal position, so offset-free "
+                        "tracking removes its vertical offset only with a small r; 1e-3 is PLAIN_TUNING's, the "
+                        "model comparisons' (docs/hardware_table.md; default: TRUNK_TUNING's)")
     p.add_argument("--force", action="store_true", help=FORCE_HELP)
     p.set_defaults(func=cmd_track)
 

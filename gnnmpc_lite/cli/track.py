@@ -50,9 +50,9 @@ def track_main(args) -> dict:
     the budget of 1 GFLOP of single-thread dgemm, and the reference's size.
     """
     from ..control.member import RADIUS_FRACTION, member_radius, member_reference
-    from ..control.options import options_for
+    from ..control.options import Reuse, options_for
     from ..control.tracking import make_reference, run_tracking
-    from ..registry import controller_for, default_model, load_any, offset_free_for
+    from ..registry import controller_for, default_model, default_options, load_any, offset_free_for
     from ..sim.local_family import is_member
     from ..timing import gflop_budget_ms
 
@@ -100,7 +100,11 @@ def track_main(args) -> dict:
         step = getattr(args, "step", "auto")
         options = options_for(model) if step == "auto" else STEP_PRESETS[step]
         preset = next((name for name, o in STEP_PRESETS.items() if o == options), "custom")
-        if getattr(args, "offset_free", False):
+        offset_free = getattr(args, "offset_free", None)
+        if offset_free is None:  # the default (registry.default_options), where the step can carry it
+            offset_free = (default_options(model, plant).offset_free is not None
+                           and not isinstance(options.prediction, Reuse))
+        if offset_free:
             options = options.replace(offset_free=offset_free_for(model))
         ctrl = controller_for(model, plant, ref, options=options, **tuning)
         t0 = time.perf_counter()
@@ -119,7 +123,8 @@ def track_main(args) -> dict:
     where = "TrunkSim" if getattr(args, "plant", None) is None else f"plant {Path(args.plant).name}, M={plant.n_node}"
     title = f"{args.shape}, {radius_mm:.3g} mm, {args.period:g} s per lap; model {model_path.name} ({kind}); {where}"
     s, p = res.summary(), res.periods(budget)
-    extra = {"reference_mm": float(radius_mm), "nodes": int(plant.n_node), "step": preset}
+    extra = {"reference_mm": float(radius_mm), "nodes": int(plant.n_node), "step": preset,
+             "offset_free": bool(offset_free)}
     for name in ("json", "csv", "plot"):  # the summary first
         path = getattr(args, name, None)
         if path is not None:
@@ -132,7 +137,8 @@ def track_main(args) -> dict:
           file=sys.stderr)
     print(f"{args.shape} of {radius_mm:.3g} mm on M={plant.n_node} nodes: mean error {s['mean_error_mm']:.4g} mm "
           f"({100 * s['mean_error_mm'] / radius_mm:.2f} % of the reference's size), max {s['max_error_mm']:.4g} mm, "
-          f"{s['qp_failures']} QP failures; step {preset}" + (" (auto)" if step == "auto" else ""), file=sys.stderr)
+          f"{s['qp_failures']} QP failures; step {preset}" + (" (auto)" if step == "auto" else "")
+          + (", offset-free" if offset_free else ""), file=sys.stderr)
     print(f"{res.controller} step: median {s['step_time_median_ms']:.1f} ms, p95 {s['step_time_p95_ms']:.1f} ms; "
           f"this machine: single-thread dgemm {gflops:.1f} GFLOP/s, load average {load:.1f} (a busy or "
           "slower machine gives longer steps)", file=sys.stderr)

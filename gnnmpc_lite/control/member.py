@@ -5,7 +5,7 @@ trunk's centimetres, so the trunk's tuning and its 40 mm circle do not fit it. E
 reference's size :math:`R`, which is itself a fraction of the member's reach
 (:func:`~gnnmpc_lite.sim.local_family.member_reach`): :math:`R` = :data:`RADIUS_FRACTION` x reach.
 
-The OCP is :data:`~gnnmpc_lite.control.tracking.TRUNK_TUNING`'s (:func:`~gnnmpc_lite.control.tracking.trunk_ocp`)
+The OCP is :data:`~gnnmpc_lite.control.tracking.PLAIN_TUNING`'s (:func:`~gnnmpc_lite.control.tracking.trunk_ocp`)
 with three changes:
 
 .. math::
@@ -29,7 +29,7 @@ import numpy as np
 from ..ocp import NodeConstraint
 from .controller import SQPRTIController
 from .options import EXACT, Hooks, RTIOptions
-from .tracking import TRUNK_TUNING, make_reference, trunk_ocp, warm_solver
+from .tracking import PLAIN_TUNING, make_reference, trunk_ocp, warm_solver
 
 __all__ = ["BOX_HALF", "Q_VEL_TOTAL", "RADIUS_FRACTION", "member_controller", "member_lift", "member_radius",
            "member_reference", "reference_size"]
@@ -113,14 +113,14 @@ def member_controller(model, plant, reference, options: RTIOptions = EXACT, radi
     solver : QPSolver, optional
         Default :func:`~gnnmpc_lite.control.tracking.warm_solver`.
     **tuning
-        :data:`~gnnmpc_lite.control.tracking.TRUNK_TUNING` entries to replace (``q_pos`` replaces the scaled one).
+        :data:`~gnnmpc_lite.control.tracking.PLAIN_TUNING` entries to replace (``q_pos`` replaces the scaled one).
     """
     rest = plant.rest_state()
     R = reference_size(reference, rest) if radius is None else float(radius)
     if not (np.isfinite(R) and R > 0):
         raise ValueError(f"the reference's size must be a finite number of metres > 0, got {R} (a reference that "
                          "never leaves the rest tip needs `radius=`)")
-    tuning = {"q_pos": TRUNK_TUNING["q_pos"] * (0.02 / R) ** 2, **tuning}
+    tuning = {**PLAIN_TUNING, "q_pos": PLAIN_TUNING["q_pos"] * (0.02 / R) ** 2, **tuning}
     ocp = trunk_ocp(plant, reference, **tuning)
     M = ocp.n_node
     Q = np.array(ocp.Q)

@@ -27,18 +27,36 @@ from .._checks import same_period
 from ..qp import QPSettings, QPSolver
 from ..timing import blas_threads
 from .controller import SQPRTIController
+from .offset_free import OffsetFree
 from .options import EXACT, Hooks, RTIOptions
 from ..ocp import tracking_ocp
 
-__all__ = ["STEP_HOLD_S", "TRUNK_TUNING", "TUNING_HALF_RANGE", "TrackingResult", "controller_label",
-           "make_reference", "run_tracking", "trunk_controller", "trunk_ocp", "warm_solver"]
+__all__ = ["PLAIN_TUNING", "STEP_HOLD_S", "TRUNK_OFFSET_FREE", "TRUNK_OPTIONS", "TRUNK_TUNING", "TUNING_HALF_RANGE",
+           "TrackingResult", "controller_label", "make_reference", "run_tracking", "trunk_controller", "trunk_ocp",
+           "warm_solver"]
 
-#: Tuning of the trunk controller (N = 20 at 100 Hz), used by :func:`trunk_controller` and ``gnnmpc-lite track``.
-#: ``r`` and ``rate`` are per mm^2 of an input whose half-range is :data:`TUNING_HALF_RANGE` (TrunkSim's 8 mm);
-#: :func:`trunk_controller` rescales them to each plant's input range.
-TRUNK_TUNING = dict(horizon=20, q_pos=1e4, q_vel=0.0, q_terminal=1.0, r=1e-3, rate=0.3)
-#: Input half-range (u_max - u_min) / 2 for which ``TRUNK_TUNING``'s ``r`` and ``rate`` are stated.
+#: The trunk's OCP weights with a plain input weight ``r = 1e-3``: the weights under which the models of Table I and
+#: Table II are compared (``benchmarks/baselines.py``, ``benchmarks/hardware_table.py``) and from which the local
+#: trunk family's member tuning is scaled (:mod:`gnnmpc_lite.control.member`). ``r`` and ``rate`` are per squared
+#: fraction of the input range, stated for an input whose half-range is :data:`TUNING_HALF_RANGE` (TrunkSim's 8 mm,
+#: so per mm^2 there); :func:`trunk_ocp` rescales them to each plant's input range.
+PLAIN_TUNING = dict(horizon=20, q_pos=1e4, q_vel=0.0, q_terminal=1.0, r=1e-3, rate=0.3)
+#: The trunk controller's default weights (N = 20 at 100 Hz), used by :func:`trunk_controller`,
+#: :func:`~gnnmpc_lite.registry.controller_for` and ``gnnmpc-lite track``: :data:`PLAIN_TUNING` with a small input
+#: weight and a heavier terminal weight. The trunk's height barely responds to the inputs at a fixed horizontal position, so only a small ``r``
+#: lets the offset-free estimate (:data:`TRUNK_OFFSET_FREE`) remove the vertical offset
+#: (``docs/hardware_table.md``). Chosen by ``benchmarks/default_tuning.py`` on tuning references that are not the
+#: reported cases (``docs/results/tracking.md``).
+TRUNK_TUNING = dict(PLAIN_TUNING, r=1e-6, q_terminal=30.0)
+#: Input half-range (u_max - u_min) / 2 for which the tunings' ``r`` and ``rate`` are stated.
 TUNING_HALF_RANGE = 8.0
+#: The trunk controller's default disturbance estimate (offset-free tracking), chosen with :data:`TRUNK_TUNING`.
+TRUNK_OFFSET_FREE = OffsetFree(gain=0.1)
+#: The trunk controller's default options: Algorithm 1 as written (:data:`~gnnmpc_lite.control.options.EXACT`) with
+#: offset-free tracking (:data:`TRUNK_OFFSET_FREE`). The estimate changes every step, so it is not combined with
+#: a reused prediction (``FAST``'s ``Reuse``); ``FAST.replace(prediction=Fresh(), offset_free=TRUNK_OFFSET_FREE)``
+#: keeps the rest of the fast step with it.
+TRUNK_OPTIONS = EXACT.replace(offset_free=TRUNK_OFFSET_FREE)
 
 
 @dataclass(eq=False)
@@ -300,8 +318,9 @@ def _loop(plant, controller, padded, S, T, node, plan_every, seed, progress) -> 
 def trunk_ocp(plant, reference, **tuning):
     r"""The trunk's tracking OCP (:func:`~gnnmpc_lite.ocp.tracking_ocp`) with :data:`TRUNK_TUNING` (``tuning``
     replaces entries: ``horizon``, ``q_pos``, ``q_vel``, ``q_terminal``, ``r``, ``rate``): position weight ``q_pos``
-    (1/m^2) on the reference's tracked nodes, input weight ``r`` and rate penalty ``rate`` (per mm^2 of input and
-    input change, rescaled to the plant's input range ``u_min, u_max (nu,)``).
+    (1/m^2) on the reference's tracked nodes, input weight ``r`` and rate penalty ``rate`` (per squared fraction
+    of the input range: per mm^2 of input and input change on an input of half-range :data:`TUNING_HALF_RANGE`
+    mm, rescaled to the plant's input range ``u_min, u_max (nu,)``).
 
     Parameters
     ----------
@@ -326,12 +345,12 @@ def trunk_ocp(plant, reference, **tuning):
     return ocp
 
 
-def trunk_controller(model, plant, reference, *, options: RTIOptions = EXACT, hooks: Hooks | None = None,
+def trunk_controller(model, plant, reference, *, options: RTIOptions = TRUNK_OPTIONS, hooks: Hooks | None = None,
                      solver=None, **tuning) -> SQPRTIController:
     r"""The SQP-RTI controller for the trunk: the OCP of :func:`trunk_ocp` (:data:`TRUNK_TUNING`, ``tuning``
-    replaces entries), the controller's ``options`` (``EXACT`` or ``FAST``, or any
-    :class:`~gnnmpc_lite.control.options.RTIOptions`) and ``hooks`` (e.g. obstacle avoidance,
-    :func:`~gnnmpc_lite.obstacles.avoidance.obstacle_avoidance`).
+    replaces entries), the controller's ``options`` (default :data:`TRUNK_OPTIONS`: ``EXACT`` with offset-free
+    tracking; or ``EXACT``, ``FAST``, any :class:`~gnnmpc_lite.control.options.RTIOptions`) and ``hooks`` (e.g.
+    obstacle avoidance, :func:`~gnnmpc_lite.obstacles.avoidance.obstacle_avoidance`).
 
     The rate penalty is what keeps the loop stable under one step of actuation delay. The default solver is
     :func:`warm_solver`.

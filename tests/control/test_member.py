@@ -7,7 +7,7 @@ import pytest
 from gnnmpc_lite.control.member import (BOX_HALF, Q_VEL_TOTAL, RADIUS_FRACTION, member_controller, member_lift,
                                         member_radius, member_reference, reference_size)
 from gnnmpc_lite.control.options import EXACT, FAST
-from gnnmpc_lite.control.tracking import TRUNK_TUNING
+from gnnmpc_lite.control.tracking import PLAIN_TUNING
 
 pytest.importorskip("mujoco")
 
@@ -48,7 +48,7 @@ def test_the_controller_scales_the_trunk_tuning_to_the_reference(member):
     ref = member_reference("circle", plant, R, 4.0, 1.0)
     ctrl = member_controller(model, plant, ref, FAST)
     ocp = ctrl.ocp
-    q_pos = TRUNK_TUNING["q_pos"] * (0.02 / R) ** 2
+    q_pos = PLAIN_TUNING["q_pos"] * (0.02 / R) ** 2
     assert ocp.Q[0, -1, 0, 0] == pytest.approx(q_pos)
     np.testing.assert_allclose(ocp.Q[0, 0, 3:, 3:], (Q_VEL_TOTAL / 40) * np.eye(3))
     (box,) = ocp.state_constraints
@@ -57,7 +57,7 @@ def test_the_controller_scales_the_trunk_tuning_to_the_reference(member):
     assert ctrl.options == FAST
     explicit = member_controller(model, plant, ref, EXACT, 2 * R, r=1e-5)  # size given, tuning replaced
     assert explicit.ocp.Q[0, -1, 0, 0] == pytest.approx(q_pos / 4)
-    np.testing.assert_allclose(explicit.ocp.R, 1e-5 / TRUNK_TUNING["r"] * np.asarray(ocp.R))
+    np.testing.assert_allclose(explicit.ocp.R, 1e-5 / PLAIN_TUNING["r"] * np.asarray(ocp.R))
 
 
 def test_a_reference_that_never_leaves_the_rest_tip_needs_its_size(member):

@@ -151,21 +151,24 @@ def test_a_spread_refresh_adopts_the_jacobians_of_the_period_after_the_fresh_rol
 
 
 def test_reuse_keeps_the_trunk_tracking_error():
-    """The 40 mm circle on the MuJoCo trunk with the shipped model, 1.5 s: reuse every 20 steps with kept
-    sensitivities (19 of 20 nominals one model step instead of 20, and no Jacobian) keeps the mean error within
-    5 % of a fresh rollout and linearization at every step."""
+    """The 40 mm circle on the MuJoCo trunk with the shipped model, 1.5 s, under PLAIN_TUNING (the weights the
+    local trunk family's members are tuned from, where ``FAST`` reuses its prediction): reuse every 20 steps with
+    kept sensitivities (19 of 20 nominals one model step instead of 20, and no Jacobian) keeps the mean error
+    within 5 % of a fresh rollout and linearization at every step. (Under the trunk's own TRUNK_TUNING, which
+    keeps EXACT, reuse costs more: docs/guide/choose_the_levers.md.)"""
     pytest.importorskip("mujoco")
     from gnnmpc_lite.io import load_model
     from gnnmpc_lite.data import DEFAULT_MODEL
     from gnnmpc_lite.sim.trunk import TrunkSim
-    from gnnmpc_lite.control.tracking import make_reference, run_tracking, trunk_controller
+    from gnnmpc_lite.control.tracking import PLAIN_TUNING, make_reference, run_tracking, trunk_controller
 
     model, errors = load_model(DEFAULT_MODEL), {}
     for every in (1, 20):
         plant = TrunkSim()
         ref = make_reference("circle", 40.0, 10.0, 2.5, plant.rest_state(), plant.dt)
         prediction = Reuse(every=every, keep_sensitivities=True) if every > 1 else Fresh()
-        ctrl = trunk_controller(model, plant, ref, options=RTIOptions(sensitivities="frozen", prediction=prediction))
+        ctrl = trunk_controller(model, plant, ref, options=RTIOptions(sensitivities="frozen", prediction=prediction),
+                                **PLAIN_TUNING)
         errors[every] = run_tracking(plant, ctrl, ref, 1.5, settle_seconds=0.5, plan_every=0).summary()["mean_error_mm"]
         if every > 1:
             assert ctrl.nominal_source.reused > 0.8 * (ctrl.nominal_source.reused + ctrl.nominal_source.fresh)

@@ -218,31 +218,35 @@ def test_with_offset_keeps_the_time_invariant_form():
 
 
 def test_trunk_tip_force_zero_steady_state_error():
-    """The shipped GNN on TrunkSim holding the rest pose against a constant 0.58 N tip force: 2.2 mm offset
-    without the estimate, < 0.05 mm with it (measured 0.009 mm after 1 s)."""
-    from pathlib import Path
-
-    from gnnmpc_lite.io import load_model
+    """Issue target: the shipped GNN on TrunkSim with the default controller (``trunk_controller``'s
+    ``TRUNK_OPTIONS`` and ``TRUNK_TUNING``) holding the rest pose against a constant, unmodelled 0.6 N tip force:
+    steady error <= 0.05 mm, where the same weights without the estimate leave more than a millimetre."""
+    from gnnmpc_lite.control.options import EXACT
     from gnnmpc_lite.control.references import rest
+    from gnnmpc_lite.control.tracking import TRUNK_OPTIONS, trunk_controller
+    from gnnmpc_lite.data import DEFAULT_MODEL
+    from gnnmpc_lite.io import load_model
     from gnnmpc_lite.sim.trunk import TrunkSim
-    from gnnmpc_lite.control.tracking import trunk_controller
 
-    model = load_model(Path(__file__).resolve().parents[2] / "data" / "trunk_gnn.npz")
+    assert TRUNK_OPTIONS.offset_free is not None
+    model = load_model(DEFAULT_MODEL)
     plant = TrunkSim()
-    steps = 120
+    steps = 150
     ref = rest(plant.rest_state(), seconds=steps * plant.dt, dt=plant.dt)
     tip = plant.model.body("payload").id
+    force = [0.48, 0.36, 0.0]  # N, |f| = 0.6 N; unmodelled: the model never saw it
     errors = {}
-    for name, of in (("off", None), ("on", OffsetFree(gain=0.3))):
-        ctrl = trunk_controller(model, plant, ref, options=RTIOptions(offset_free=of))
+    for name, options in (("without the estimate", EXACT), ("default", None)):
+        ctrl = (trunk_controller(model, plant, ref) if options is None
+                else trunk_controller(model, plant, ref, options=options))
         ctrl.set_reference(ref)
         x = plant.reset()
-        plant.data.xfrc_applied[tip, :3] = [0.5, 0.3, 0.0]  # N, unmodelled: the model never saw it
+        plant.data.xfrc_applied[tip, :3] = force
         for _ in range(steps):
             x = plant.step(ctrl.step(x))
         errors[name] = 1e3 * np.linalg.norm(plant.true_state()[-1, :3] - ref.x[0, -1, :3])
-    assert errors["off"] > 1.0
-    assert errors["on"] < 0.05
+    assert errors["without the estimate"] > 1.0, errors
+    assert errors["default"] <= 0.05, errors
 
 
 def test_cli_track_has_offset_free_and_hil_is_a_plant():
@@ -254,7 +258,8 @@ def test_cli_track_has_offset_free_and_hil_is_a_plant():
 
     args = build_parser().parse_args(["track", "--offset-free", "--plant", "hil"])
     assert args.offset_free is True and str(args.plant) == "hil"
-    assert build_parser().parse_args(["track"]).offset_free is False
+    assert build_parser().parse_args(["track"]).offset_free is None  # the default: registry.default_options
+    assert build_parser().parse_args(["track", "--no-offset-free"]).offset_free is False
     plant = plant_from_args(Namespace(plant=Path("hil")))
     assert isinstance(plant, ProfilePlant) and plant.nu == 6 and plant.dt == 0.01
 
@@ -276,22 +281,22 @@ def test_a_model_without_step_predicts_with_one_stage_of_its_rollout():
     np.testing.assert_allclose(est.rollout(x, np.tile(u, (3, 1)))[1], base.step(x, u) + d, atol=1e-15)
 
 
-def test_cli_circle_offset_free_with_a_small_input_weight_is_at_most_0_6x_the_default(tmp_path):
-    """Issue target: the 40 mm circle on TrunkSim with the shipped GNN, offset-free, at most 0.6x the default
-    controller's error on the same run. The trunk's height barely responds to the inputs at a fixed horizontal
-    position (docs/hardware_table.md), so the default input weight r = 1e-3 keeps the vertical offset and
-    offset-free alone cannot remove it (measured 0.534 vs 0.538 mm); with r = 1e-5 it does (0.169 mm)."""
+@pytest.mark.parametrize("shape, bound_mm", [("circle", 0.12), ("figure8", 0.15)])
+def test_cli_track_with_no_option_meets_the_default_controllers_target(tmp_path, shape, bound_mm):
+    """Issue target: ``gnnmpc-lite track`` with no option (the rollout-trained model, offset-free tracking,
+    ``TRUNK_TUNING``) tracks the 40 mm circle at <= 0.12 mm mean error and the figure-eight at <= 0.15 mm, 20 s
+    each (docs/results/tracking.md), against 0.538 / 0.351 mm for the one-step model with PLAIN_TUNING and no
+    estimate. The run is deterministic; the bounds are the targets."""
     import json
 
     pytest.importorskip("mujoco")
     from gnnmpc_lite.cli import main
 
-    runs = {}
-    for name, extra in (("default", []), ("offset-free, r = 1e-5", ["--offset-free", "--input-weight", "1e-5"])):
-        out = tmp_path / f"{len(runs)}.json"
-        assert main(["track", *extra, "--json", str(out)]) == 0
-        runs[name] = json.loads(out.read_text())["mean_error_mm"]
-    assert runs["offset-free, r = 1e-5"] <= 0.6 * runs["default"], runs
+    out = tmp_path / "summary.json"
+    assert main(["track", "--shape", shape, "--json", str(out)]) == 0
+    summary = json.loads(out.read_text())
+    assert summary["offset_free"] is True and summary["qp_failures"] == 0, summary
+    assert summary["mean_error_mm"] <= bound_mm, summary
     assert main(["track", "--input-weight", "-1", "--seconds", "0.1"]) == 2  # refused before any work
 
 

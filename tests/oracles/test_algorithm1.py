@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from gnnmpc_lite import QPSettings, QPSolver, circle, trunk_controller
+from gnnmpc_lite.control.options import EXACT
 from gnnmpc_lite.data import DEFAULT_MODEL
 from gnnmpc_lite.io import load_model
 from gnnmpc_lite.oracles import algorithm1_step
@@ -43,7 +44,7 @@ def test_trunk_controller_input_equals_algorithm1(model, radius, saturates):
     x = plant.reset()
     ref = circle(radius, 4.0, rest_pose=plant.rest_state(), seconds=1.0, dt=plant.dt)
     solver = QPSolver(QPSettings(eps_abs=EPS, eps_rel=EPS, max_iter=100_000))
-    ctrl = trunk_controller(model, plant, ref, solver=solver)
+    ctrl = trunk_controller(model, plant, ref, options=EXACT, solver=solver)  # Algorithm 1 as written: no estimate
     ctrl.set_reference(ref)
     N, nu = ctrl.ocp.horizon, ctrl.ocp.nu
     lo, hi = np.tile(plant.u_min, N), np.tile(plant.u_max, N)
