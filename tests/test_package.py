@@ -44,3 +44,25 @@ def test_every_module_imports_as_a_module_and_no_function_shadows_one():
         parent, _, leaf = name.rpartition(".")
         attr = getattr(importlib.import_module(parent), leaf)
         assert attr is mod, f"{parent}.{leaf} is {type(attr).__name__}, not the module {name}"
+
+
+def test_a_runtime_warning_raised_in_package_code_fails_the_test_run(tmp_path):
+    """pyproject's filterwarnings: numpy's overflow inside gnnmpc_lite code is an error; the same overflow in a
+    test's own code stays a warning (the filter names the package, it does not silence or escalate everything)."""
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    (tmp_path / "test_warned.py").write_text(
+        "import numpy as np\n"
+        "from gnnmpc_lite.baselines.poly import poly_features\n\n"
+        "def test_inside_the_package():\n"
+        "    poly_features(np.array([1e300]), np.array([[2]]))  # (1e300)^2 overflows in poly.py\n\n"
+        "def test_outside_the_package():\n"
+        "    assert np.isinf(np.array([1e300]) ** 2)\n")
+    run = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-c",
+                          str(root / "pyproject.toml"), "--rootdir", str(tmp_path), str(tmp_path / "test_warned.py")],
+                         capture_output=True, text=True, cwd=tmp_path, timeout=120,
+                         env={**__import__("os").environ, "PYTHONPATH": str(root)})
+    assert run.returncode == 1, run.stdout + run.stderr
+    assert "1 failed, 1 passed" in run.stdout and "RuntimeWarning: overflow" in run.stdout, run.stdout
+    assert "test_inside_the_package" in run.stdout.split("short test summary")[-1]

@@ -40,9 +40,13 @@ from .poly import check_exponents, check_model_scalars, poly_features, poly_jaco
 from .ssm_fit import fit_ssm_arrays
 from .ssm_projection import optimal_encoder
 
-__all__ = ["SSMModel", "fit_ssm", "fit_ssm_arrays", "ssm_arrays", "ssm_from_arrays", "PROJECTIONS"]
+__all__ = ["SSMModel", "fit_ssm", "fit_ssm_arrays", "ssm_arrays", "ssm_from_arrays", "PROJECTIONS", "DIVERGED"]
 
 PROJECTIONS = ("orthogonal", "optimal")
+#: Largest reduced-state entry :math:`|\eta_j|` a rollout may reach. :math:`\eta` is the embedded data scaled by
+#: its standard deviation (the training states lie within a few units); a polynomial dynamics that has left the
+#: data by a thousand of them has diverged, and each further step would square it on the way to overflow.
+DIVERGED = 1e3
 
 
 @dataclass(eq=False)
@@ -120,13 +124,24 @@ class SSMModel(DelayModel):
         return self.R[0] + poly_features(eta, self.dyn_exp) @ self.R[1:] + u @ self.Bu
 
     def rollout(self, z0, us) -> np.ndarray:
-        """Reduced rollout from ``z0 (1, r)`` under ``us (T, nu)``: ``(T+1, 1, r)``."""
+        r"""Reduced rollout from ``z0 (1, r)`` under ``us (T, nu)``: ``(T+1, 1, r)``.
+
+        A diverging rollout is stopped: the first predicted stage outside :math:`|\eta_j| \le` :data:`DIVERGED`
+        and every later one are NaN (all of them when ``z0`` is outside), so a controller sees a non-finite
+        prediction (:class:`~gnnmpc_lite.errors.NonFiniteError`, then its fallback plan) and a score sees NaN,
+        never an overflow.
+        """
         z0 = self.check_state(z0)
         us = as_float_array(us, "us", (None, self.nu))
-        out = np.empty((us.shape[0] + 1, 1, self.nx))
-        out[0] = z0
+        out = np.full((us.shape[0] + 1, 1, self.nx), np.nan)
+        out[0] = eta = z0[0]
+        if not np.all(np.abs(eta) <= DIVERGED):
+            return out
         for k in range(us.shape[0]):
-            out[k + 1, 0] = self._f(out[k, 0], us[k])
+            eta = self._f(eta, us[k])
+            if not np.all(np.abs(eta) <= DIVERGED):
+                break
+            out[k + 1, 0] = eta
         return out
 
     def linearize(self, zs, us) -> LinearGraphDynamics:

@@ -1,5 +1,7 @@
 """Baselines of Table I against independent oracles: known linear systems, finite differences, round trips."""
 
+import warnings
+
 import numpy as np
 import pytest
 from scipy.linalg import subspace_angles
@@ -275,3 +277,44 @@ def test_fit_arguments_refused_by_name():
         fit_ssm(x, u, 0.01, delays=1, dim=2, projection="skew")
     with pytest.raises(ValueError, match="`x`"):
         fit_ssm(np.full_like(x, np.nan), u, 0.01)
+
+
+# ------------------------------------------------------------------ a diverging SSM rollout is stopped, not overflowed
+def _squaring_ssm(nu=1):
+    """eta_{k+1} = eta_k^2 (one reduced coordinate): from eta_0 = 2, eta_k = 2^(2^k), past DIVERGED at k = 4."""
+    dyn = np.array([[1], [2]])
+    return SSMModel(W=np.ones((3, 1)), s_rest=np.zeros(3), scale=1.0, D=np.ones((2, 3)), dec_exp=np.array([[2]]),
+                    dyn_exp=dyn, R=np.array([[0.0], [0.0], [1.0]]), Bu=np.zeros((nu, 1)), dt=0.01, n_node=1,
+                    outputs="tip", delays=0)
+
+
+def test_a_diverging_ssm_rollout_is_nan_from_the_first_stage_past_the_bound_and_raises_no_warning():
+    from gnnmpc_lite.baselines.ssm import DIVERGED
+
+    model = _squaring_ssm()
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # before the bound, stage 9 was 2^512: overflow in power
+        z = model.rollout(np.array([[2.0]]), np.zeros((12, 1)))[:, 0, 0]
+        far = model.rollout(np.array([[2 * DIVERGED]]), np.zeros((3, 1)))[:, 0, 0]
+    assert z[:4].tolist() == [2.0, 4.0, 16.0, 256.0]  # 2^(2^k), all within DIVERGED = 1e3
+    assert 2.0 ** 16 > DIVERGED and np.all(np.isnan(z[4:]))
+    assert far[0] == 2 * DIVERGED and np.all(np.isnan(far[1:]))  # a start outside: nothing predicted
+
+
+def test_a_controller_on_a_diverging_ssm_sends_a_finite_input_and_reports_non_finite_data():
+    from gnnmpc_lite.control.controller import SQPRTIController
+    from gnnmpc_lite.ocp import OCP
+    from gnnmpc_lite.qp.status import QPStatus
+
+    model = _squaring_ssm()
+    N = 12
+    ocp = OCP(horizon=N, Q=np.ones((N + 1, 1, 1, 1)), R=np.eye(1), u_min=np.array([-1.0]), u_max=np.array([1.0]))
+    ctrl = SQPRTIController(model, ocp)
+    ctrl.set_reference(np.zeros((N + 1, 1, 1)))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        u0 = ctrl.step(np.array([[0.5]]))  # 0.5^(2^k) -> 0: a plan
+        assert ctrl.last_status == QPStatus.SOLVED
+        u1 = ctrl.step(np.array([[2.0]]))  # the rollout leaves the bound at stage 4
+    assert ctrl.last_status == QPStatus.NON_FINITE_DATA
+    assert np.all(np.isfinite([u0, u1])) and -1.0 <= u1[0] <= 1.0
