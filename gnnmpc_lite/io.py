@@ -20,9 +20,9 @@ from .errors import NonFiniteError
 from .gnn.model import GNNConfig, GNNDynamics, Normalization
 from .gnn.graph import Graph
 from .gnn.mlp import MLP
-from .reports import StabilityReport
+from .reports import PlantStamp, StabilityReport
 
-__all__ = ["save_model", "load_model", "load_report", "save_arrays", "load_arrays", "read_scalar", "atomic_open",
+__all__ = ["save_model", "load_model", "load_report", "load_plant_stamp", "update_model_file", "save_arrays", "load_arrays", "read_scalar", "atomic_open",
            "write_atomic", "save_figure", "MODEL_FORMAT", "MODEL_VERSION", "BASELINE_FORMATS", "model_kind"]
 
 MODEL_FORMAT = "gnnmpc-lite/model"
@@ -166,7 +166,7 @@ def read_scalar(arrays: dict, key: str, path, kinds: str = "f"):
     return str(arr) if arr.dtype.kind == "U" else arr.item()
 
 
-def save_model(path, model: GNNDynamics, report=None) -> Path:
+def save_model(path, model: GNNDynamics, report=None, plant=None) -> Path:
     """Save architecture, weights, normalisation, graph, ``dt`` (and node attributes and rest states, when the
     architecture uses them) of ``model`` to one ``.npz`` file.
 
@@ -177,6 +177,8 @@ def save_model(path, model: GNNDynamics, report=None) -> Path:
     model : GNNDynamics
     report : StabilityReport, optional
         Stored as the JSON entry ``report`` (:func:`load_report` reads it back; :func:`load_model` ignores it).
+    plant : PlantStamp, optional
+        The plant the model was trained on, stored as the JSON entry ``plant`` (:func:`load_plant_stamp`).
 
     Returns
     -------
@@ -210,7 +212,89 @@ def save_model(path, model: GNNDynamics, report=None) -> Path:
         if not callable(getattr(report, "to_json", None)):
             raise TypeError(f"`report` must be a StabilityReport, got {type(report).__name__}")
         arrays["report"] = np.array(report.to_json())
+    if plant is not None:
+        arrays["plant"] = np.array(_stamp(plant).to_json())
     return save_arrays(path, arrays, fmt=MODEL_FORMAT, version=MODEL_VERSION)
+
+
+def _stamp(plant) -> PlantStamp:
+    if not isinstance(plant, PlantStamp):
+        raise TypeError(f"`plant` must be a PlantStamp (gnnmpc_lite.sim.fingerprint.plant_fingerprint), got "
+                        f"{type(plant).__name__}")
+    return plant
+
+
+def _model_arrays(path) -> tuple[dict, str]:
+    """Every array of a model file of any kind and its format tag (ValueError for any other file)."""
+    kind = model_kind(path)
+    fmt = MODEL_FORMAT if kind == "gnn" else BASELINE_FORMATS[kind]
+    return load_arrays(path, fmt=fmt, versions=(MODEL_VERSION,)), fmt
+
+
+def load_plant_stamp(path) -> PlantStamp | None:
+    """The :class:`~gnnmpc_lite.reports.PlantStamp` a model file of any kind records (the plant it was trained on),
+    or None if it records none.
+
+    Raises
+    ------
+    ValueError
+        On a file that is not a model file, or a malformed ``plant`` entry.
+    """
+    a, _ = _model_arrays(path)
+    if "plant" not in a:
+        return None
+    entry = a["plant"]
+    try:
+        if entry.shape != () or entry.dtype.kind != "U":
+            raise ValueError(f"expected one string, got {entry.dtype} array of shape {entry.shape}")
+        return PlantStamp.from_json(str(entry))
+    except (ValueError, TypeError) as exc:
+        raise ValueError(f"{path}: malformed plant entry: {exc}") from exc
+
+
+def update_model_file(path, *, report=None, plant=None) -> Path:
+    """Store a stability report and/or a plant stamp in an existing model file of any kind, atomically; every other
+    entry is written back as it was read, so the model predicts bit-identically (only metadata changes).
+
+    Parameters
+    ----------
+    path : str or Path
+        A model file (GNN for ``report``; any kind for ``plant``).
+    report : StabilityReport, optional
+        Replaces the stored report.
+    plant : PlantStamp, optional
+        Replaces the stored plant stamp.
+
+    Returns
+    -------
+    Path
+
+    Raises
+    ------
+    ValueError
+        Not a model file, nothing to store, or a report for a baseline (only a GNN file holds one).
+    """
+    if report is None and plant is None:
+        raise ValueError("nothing to store: give `report` and/or `plant`")
+    a, fmt = _model_arrays(path)
+    if report is not None:
+        if fmt != MODEL_FORMAT:
+            raise ValueError(f"{path} is a {fmt} file; only a GNN model file ({MODEL_FORMAT}) holds a stability report")
+        if not callable(getattr(report, "to_json", None)):
+            raise TypeError(f"`report` must be a StabilityReport, got {type(report).__name__}")
+        a["report"] = np.array(report.to_json())
+    if plant is not None:
+        a["plant"] = np.array(_stamp(plant).to_json())
+    version = int(a.pop("version"))
+    a.pop("format")
+    save_arrays(path, a, fmt=fmt, version=version)
+    if fmt == MODEL_FORMAT:  # validated on the way back, as every reader will load it
+        load_model(path)
+    else:
+        from .baselines.files import load_baseline
+
+        load_baseline(path, model_kind(path))
+    return Path(path)
 
 
 def load_model(path) -> GNNDynamics:

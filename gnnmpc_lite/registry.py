@@ -22,7 +22,8 @@ from .data import DEFAULT_MODEL
 from .io import load_model, model_kind
 from .sim.local_family import FAMILY_MODEL, is_family_model, is_member, member_model
 
-__all__ = ["NODE_STATE_KINDS", "controller_for", "default_model", "load_any", "offset_free_for", "on_plant"]
+__all__ = ["NODE_STATE_KINDS", "PlantMismatchError", "check_plant", "controller_for", "default_model", "load_any",
+           "offset_free_for", "on_plant"]
 
 #: Model kinds whose state is the plant's node states ``(M, 6)``.
 NODE_STATE_KINDS = ("gnn", "mlp")
@@ -40,6 +41,39 @@ def load_any(path, plant=None):
 
         model = load_baseline(path, kind)
     return model if plant is None else on_plant(model, plant, name=str(path))
+
+
+class PlantMismatchError(ValueError):
+    """A model file records another plant than the one it is asked to serve (:func:`check_plant`)."""
+
+
+def check_plant(path, plant, *, force: bool = False) -> str | None:
+    """Check that the model file at ``path`` was trained on ``plant`` (a :class:`~gnnmpc_lite.reports.PlantStamp`,
+    e.g. :func:`~gnnmpc_lite.sim.fingerprint.plant_fingerprint` of the CLI's ``--plant``).
+
+    Returns ``None`` when the recorded fingerprint matches, else a warning to show the user: the file records no
+    plant (its plant is unknown), or, with ``force``, it records another one.
+
+    Raises
+    ------
+    PlantMismatchError
+        The file records another plant and ``force`` is false; the message names both and the way out.
+    """
+    from .io import load_plant_stamp
+
+    stored = load_plant_stamp(path)
+    if stored is None:
+        return (f"WARNING: {path} records no plant fingerprint: the plant it was trained on is unknown, and nothing "
+                f"checks that it is {plant.plant} (stamp it: `gnnmpc-lite report {path} --stamp-plant PLANT`)")
+    if stored.fingerprint == plant.fingerprint:
+        return None
+    what = (f"{path} was trained on {stored.plant} (plant fingerprint {stored.fingerprint}) but the plant is "
+            f"{plant.plant} (fingerprint {plant.fingerprint})")
+    if not force:
+        raise PlantMismatchError(f"{what}: its predictions are of another robot; train a model on this plant "
+                                 "(`gnnmpc-lite collect --plant P --out D` and `gnnmpc-lite train --data D --plant P "
+                                 "--out M`), or pass --force-plant to use it anyway")
+    return f"WARNING: {what}; used anyway (--force-plant): expect its predictions, and the control, to be off"
 
 
 def default_model(plant=None):

@@ -1,5 +1,7 @@
-"""The stability report of a trained model as a plain record: what :func:`~gnnmpc_lite.train.stability.stability_report`
-computes and what a model file stores (:func:`~gnnmpc_lite.io.load_report`), as JSON without pickles."""
+"""Plain records a model file stores as JSON, without pickles: the stability report of a trained model (what
+:func:`~gnnmpc_lite.train.stability.stability_report` computes, :func:`~gnnmpc_lite.io.load_report` reads) and the
+stamp of the plant it was trained on (:func:`~gnnmpc_lite.sim.fingerprint.plant_fingerprint`,
+:func:`~gnnmpc_lite.io.load_plant_stamp`)."""
 
 from __future__ import annotations
 
@@ -8,7 +10,7 @@ from dataclasses import asdict, dataclass, fields
 
 import numpy as np
 
-__all__ = ["StabilityReport"]
+__all__ = ["PlantStamp", "StabilityReport"]
 
 
 @dataclass(frozen=True)
@@ -33,6 +35,10 @@ class StabilityReport:
         Windows per horizon.
     tol : float
         Margin of the stability verdict.
+    data : str
+        What the figures were computed on (a dataset file and its trajectories; ``""``: not recorded).
+    computed : str
+        When, as an ISO 8601 UTC time (``""``: not recorded).
     """
 
     rho_rest: float
@@ -47,6 +53,8 @@ class StabilityReport:
     rmse_max_mm: tuple = ()
     n_windows: tuple = ()
     tol: float = 1e-3
+    data: str = ""
+    computed: str = ""
 
     @property
     def unstable(self) -> bool:
@@ -68,6 +76,13 @@ class StabilityReport:
         d = {k: (float("nan") if v is None else tuple(v) if isinstance(v, list) else v) for k, v in d.items()}
         return cls(**d)
 
+    def provenance(self) -> str:
+        """Where and when the figures were computed, as a phrase (``"computed on X at T"``), or that it is unknown."""
+        if not (self.data or self.computed):
+            return "its data and time were not recorded"
+        return "computed" + (f" on {self.data}" if self.data else "") + (f" at {self.computed}" if self.computed
+                                                                          else "")
+
     def lines(self) -> list[str]:
         """Human-readable summary, one figure per line, a warning first if unstable."""
         out = []
@@ -83,3 +98,46 @@ class StabilityReport:
             out.append(f"open-loop EE RMSE over {h:g} s ({n} windows): mean {mean:.3f} mm, median {med:.3f} mm, "
                        f"max {mx:.3f} mm")
         return out
+
+
+@dataclass(frozen=True)
+class PlantStamp:
+    """The plant a model was trained on, as its file records it (:func:`~gnnmpc_lite.io.load_plant_stamp`).
+
+    Attributes
+    ----------
+    fingerprint : str
+        16 hex digits of the SHA-256 of the plant's canonical description
+        (:func:`~gnnmpc_lite.sim.fingerprint.plant_fingerprint`).
+    plant : str
+        A name for messages (the description file and its ``name``, or the built-in trunk).
+    family : bool
+        True for a family generator: the fingerprint leaves out the member's size, so every member matches.
+    """
+
+    fingerprint: str
+    plant: str
+    family: bool = False
+
+    def __post_init__(self):
+        if not (isinstance(self.fingerprint, str) and len(self.fingerprint) == 16
+                and all(c in "0123456789abcdef" for c in self.fingerprint)):
+            raise ValueError(f"`fingerprint` must be 16 lower-case hex digits, got {self.fingerprint!r}")
+        if not isinstance(self.plant, str):
+            raise TypeError(f"`plant` must be a str, got {type(self.plant).__name__}")
+        if not isinstance(self.family, bool):
+            raise TypeError(f"`family` must be a bool, got {type(self.family).__name__}")
+
+    def to_json(self) -> str:
+        """The stamp as a JSON object."""
+        return json.dumps(asdict(self), sort_keys=True)
+
+    @classmethod
+    def from_json(cls, text: str) -> "PlantStamp":
+        """Inverse of :meth:`to_json`; refuses unknown or missing fields by name."""
+        d = json.loads(text)
+        names = {f.name for f in fields(cls)}
+        if not isinstance(d, dict) or set(d) != names:
+            raise ValueError(f"a plant stamp needs fields {sorted(names)}, got "
+                             f"{sorted(d) if isinstance(d, dict) else type(d).__name__}")
+        return cls(**d)

@@ -19,7 +19,7 @@ import sys
 from pathlib import Path
 
 from . import notebooks as notebook_docs
-from .args import NODES_HELP, plant_from_args
+from .args import FORCE_PLANT_HELP, NODES_HELP, plant_from_args
 from .track import STEP_CHOICES, cmd_track, track_main
 from .workflow import OUT_MODEL, OUT_TRAIN, TRAIN_SEED, cmd_collect, cmd_evaluate, cmd_report, cmd_train
 from ..data import DATA_DIR as DATA
@@ -138,8 +138,12 @@ DESCRIPTIONS = {
                 "shipped model beside the paper's figures, or one --model.",
     "report": "Stability report of a trained GNN model (gnnmpc_lite.train.stability): the spectral radius of its "
               "linearization at rest (zero input) and along the --data states, and its open-loop end-effector RMSE "
-              "over 0.5 s and 1 s windows of --data. Printed, and stored in the model file (atomically) unless "
-              "--no-store.",
+              "over 0.5 s and 1 s windows of --data. Without --data: the report stored in the model file (by `train` "
+              "or an earlier `report --data`), with the data and time it was computed on. With --data: computed, "
+              "printed, and stored in the model file (atomically) unless --no-store or the file is a shipped one in "
+              "data/ (nothing is written there without --force). --stamp-plant P records the plant a model of any "
+              "kind was trained on (its fingerprint, gnnmpc_lite.sim.fingerprint), which track, evaluate and report "
+              "check.",
     "docs": "Execute the notebooks (full runs unless --fast) and write them with their figures into docs/notebooks/ "
             "as markdown + PNGs, with a table of each one's run time (docs/notebooks/README.md).",
 }
@@ -193,6 +197,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--offset-free", action="store_true",
                    help="offset-free tracking: a constant disturbance estimated from the prediction errors "
                         "(gnnmpc_lite.control.offset_free; default: off)")
+    p.add_argument("--force-plant", action="store_true", help=FORCE_PLANT_HELP)
     p.add_argument("--input-weight", type=float, default=None, metavar="R",
                    help="input-level weight r of the OCP per mm^2 of input instead of the tuning's 1e-3; the "
                         "trunk's height barely responds to the inputs at a fixed horizontal position, so "
@@ -263,13 +268,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--data", type=Path, default=DEFAULT_EVAL, help="held-out dataset (windows of 1 s)")
     p.add_argument("--plant", type=Path, default=None, help=PLANT_HELP)
     p.add_argument("--nodes", type=int, default=None, metavar="M", help=NODES_HELP)
+    p.add_argument("--force-plant", action="store_true", help=FORCE_PLANT_HELP)
     p.set_defaults(func=cmd_evaluate)
 
     p = add("report", "stability report and open-loop errors of a trained GNN model, stored in the model file")
     p.add_argument("model", type=Path, metavar="MODEL", help="GNN model file (.npz) (default: none, required)")
-    p.add_argument("--data", type=Path, required=True,
-                   help="held-out dataset for the radii along the data and the open-loop RMSE (default: none, "
-                        "required)")
+    p.add_argument("--data", type=Path, default=None,
+                   help="held-out dataset for the radii along the data and the open-loop RMSE, e.g. "
+                        "data/trunk_eval.npz for the built-in trunk (default: print the report stored in MODEL)")
     p.add_argument("--plant", type=Path, default=None,
                    help="plant description JSON whose rest_state() is linearized; a local-family GNN is moved onto a "
                         "member of another size, whose report is then printed, not stored (default: the rest pose "
@@ -282,9 +288,15 @@ def build_parser() -> argparse.ArgumentParser:
                    help="write the report's figure here (.png, .pdf, .svg, ...): the open-loop end-effector error "
                         "against the horizon over the --data windows, and the eigenvalues at rest against the unit "
                         "circle (default: no plot)")
+    p.add_argument("--stamp-plant", type=Path, default=None, metavar="P",
+                   help="record in MODEL (any kind) that it was trained on plant P: a plant description JSON, `hil`, "
+                        "or `builtin` for the built-in trunk; only this metadata entry changes, the predictions stay "
+                        "bit-identical (default: no stamp)")
+    p.add_argument("--force-plant", action="store_true", help=FORCE_PLANT_HELP)
     p.add_argument("--force", action="store_true",
-                   help="store the report in a shipped model file in the checkout's data/, and replace a --plot "
-                        "file that matplotlib did not write (default: refused)")
+                   help="store the report (or --stamp-plant) in a shipped model file in the checkout's data/, and "
+                        "replace a --plot file that matplotlib did not write (default: printed only, nothing written "
+                        "into data/)")
     p.set_defaults(func=cmd_report)
 
     p = add("docs", "render the notebooks with their figures into docs/notebooks/")

@@ -3,11 +3,13 @@
 
 from __future__ import annotations
 
+import sys
 from contextlib import contextmanager
 
 import numpy as np
 
-__all__ = ["MAX_SECONDS", "NODES_HELP", "closing_plant", "duration", "plant_for_structure", "plant_from_args"]
+__all__ = ["FORCE_PLANT_HELP", "MAX_SECONDS", "NODES_HELP", "check_model_plant", "closing_plant", "data_plant_stamp",
+           "duration", "plant_for_structure", "plant_from_args", "plant_stamp"]
 
 MAX_SECONDS = 24 * 3600.0  # longest --seconds accepted (a day at 100 Hz is 8.6 million steps)
 
@@ -73,3 +75,42 @@ def plant_for_structure(args):
     plant = plant_from_args(args)
     with closing_plant(plant):
         return plant
+
+
+FORCE_PLANT_HELP = ("use a model file that records another plant than this one (a loud warning; default: refused, "
+                    "see gnnmpc_lite.sim.fingerprint)")
+
+
+def plant_stamp(args):
+    """The :class:`~gnnmpc_lite.reports.PlantStamp` of ``--plant`` (the built-in trunk without one; a family
+    generator's fingerprint leaves out ``--nodes``)."""
+    from ..sim.fingerprint import plant_fingerprint
+
+    return plant_fingerprint(getattr(args, "plant", None))
+
+
+def data_plant_stamp(ds):
+    """The plant a dataset was collected on, as ``collect`` records it (``meta["plant_stamp"]``), or the built-in
+    trunk for a dataset whose ``meta["plant"]`` says ``TrunkSim()``; ``None`` when it is not known."""
+    from ..reports import PlantStamp
+    from ..sim.fingerprint import plant_fingerprint
+
+    stamp = ds.meta.get("plant_stamp")
+    if isinstance(stamp, dict):
+        try:
+            return PlantStamp(**stamp)
+        except (TypeError, ValueError):
+            return None
+    return plant_fingerprint() if ds.meta.get("plant") == "TrunkSim()" else None
+
+
+def check_model_plant(args, path, plant=None) -> None:
+    """Refuse (``PlantMismatchError``, exit code 2) a model file at ``path`` that records another plant than
+    ``plant`` (a stamp; default the stamp of ``--plant``) unless ``--force-plant``; warn on stderr when it records
+    none, or when it is forced (:func:`gnnmpc_lite.registry.check_plant`)."""
+    from ..registry import check_plant
+
+    warning = check_plant(path, plant_stamp(args) if plant is None else plant,
+                          force=bool(getattr(args, "force_plant", False)))
+    if warning:
+        print(warning, file=sys.stderr)

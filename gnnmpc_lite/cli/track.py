@@ -20,7 +20,7 @@ import numpy as np
 from .._checks import same_period
 from ..control.options import EXACT, FAST
 from ..timing import dgemm_gflops
-from .args import closing_plant, duration, plant_from_args
+from .args import check_model_plant, closing_plant, duration, plant_from_args
 from .outputs import SUMMARY_JSON, TRACK_CSV, check_output_path
 
 __all__ = ["STEP_CHOICES", "STEP_PRESETS", "cmd_track", "track_main"]
@@ -85,6 +85,7 @@ def track_main(args) -> dict:
             raise ValueError(f"`--radius-frac` {frac} needs a plant whose reach is known (a member of the local trunk "
                              "family, e.g. --plant data/plants/local_trunk_100.json); for this plant give --radius-mm")
         model_path = Path(args.model) if args.model is not None else default_model(plant)
+        check_model_plant(args, model_path)  # trained on this plant (or forced, loudly)
         model = load_any(model_path, plant)  # any kind (registry); a family GNN moved onto the member's graph
         if not same_period(model.dt, plant.dt):
             raise ValueError(f"model {model_path} has dt={model.dt} s but the plant steps dt={plant.dt} s")

@@ -14,7 +14,8 @@ from pathlib import Path
 import numpy as np
 
 from .._checks import same_period
-from .args import closing_plant, duration, plant_for_structure, plant_from_args
+from .args import (check_model_plant, closing_plant, data_plant_stamp, duration, plant_for_structure,
+                   plant_from_args, plant_stamp)
 from ..data import DATA_DIR as DATA
 from .outputs import HISTORY_CSV, MODEL_FILE, check_output_path
 
@@ -69,10 +70,12 @@ def cmd_collect(args) -> int:
         sim = plant_from_args(args)
         signal, kind = excitation_signal(args.kind, sim.dt, sim.u_min, sim.u_max), args.kind
     steps = int(round(seconds / sim.dt))
+    stamp = plant_stamp(args)  # the plant's fingerprint, which `train` copies into the model file
+    meta = {"kind": kind, "plant": str(args.plant) if args.plant else "TrunkSim()",
+            "plant_stamp": {"fingerprint": stamp.fingerprint, "plant": stamp.plant, "family": stamp.family}}
     t0 = time.perf_counter()
     with closing_plant(sim):  # the hil plant's torque goes off however the collection ends
-        ds = collect(sim, signal, args.out, n_traj=args.n_traj, steps=steps, seed=args.seed,
-                     meta={"kind": kind, "plant": str(args.plant) if args.plant else "TrunkSim()"},
+        ds = collect(sim, signal, args.out, n_traj=args.n_traj, steps=steps, seed=args.seed, meta=meta,
                      progress=_progress_bar)
     print(f"{args.out}: {ds.n_traj} trajectories x {ds.steps} steps, {time.perf_counter() - t0:.1f} s")
     return 0
@@ -114,6 +117,7 @@ def cmd_train(args) -> int:
                          f"has {ds.x.shape[-2]} nodes and {ds.u.shape[-1]} inputs")
     x, u, y = one_step_samples(ds)
     plant = None if args.plant is None else _matching(plant_for_structure(args), ds.x.shape[-2], u.shape[1], ds.dt)
+    stamp = _training_plant(args, ds)
     graph = chain(x.shape[1]) if plant is None else plant.graph
     init = getattr(args, "init", None)
     if init is None:
@@ -139,8 +143,10 @@ def cmd_train(args) -> int:
         raise ValueError(f"training diverged ({hist.stopped}); no model written to {args.out} (try a smaller --lr "
                          f"than {args.lr:g})")
     x_held, u_held = (ds.x[n_tr:], ds.u[n_tr:]) if held is ds else (held.x, held.u)
-    report = stability_report(model, rest, x_held, u_held)
-    save_model(args.out, model, report=report)
+    report = _dated(stability_report(model, rest, x_held, u_held),
+                    f"the validation trajectories of {Path(args.data).name} ({n_val} trajectories)" if held is ds
+                    else f"{Path(args.eval).name} ({held.n_traj} trajectories)")
+    save_model(args.out, model, report=report, plant=stamp)
     rows = zip(hist.epoch, hist.train_loss, hist.val_loss, hist.lr, hist.elapsed)
     text = "epoch,train_loss,val_loss,lr,elapsed_s\n" + "".join(f"{e},{a:.6e},{b:.6e},{c:.3e},{d:.1f}\n"
                                                               for e, a, b, c, d in rows)
@@ -149,6 +155,11 @@ def cmd_train(args) -> int:
     print(f"saved {args.out} and {history.name}: best epoch {hist.best_epoch}, val loss {best:.3e}, "
           f"training time {seconds:.0f} s")
     where = "the validation trajectories" if held is ds else str(args.eval)
+    if stamp is None:
+        print(f"WARNING: {Path(args.data).name} does not record the plant it was collected on, so {Path(args.out).name} "
+              "records no plant fingerprint (pass --plant to record it)", file=sys.stderr)
+    else:
+        print(f"trained on {stamp.plant} (plant fingerprint {stamp.fingerprint}, recorded in {Path(args.out).name})")
     print(f"stability report (stored in {Path(args.out).name}; open-loop windows from {where}):")
     for line in report.lines():
         print(f"  {line}", file=sys.stderr if line.startswith("WARNING") else sys.stdout)
@@ -159,6 +170,29 @@ def cmd_train(args) -> int:
         print(f"  try {hint}a longer --rollout-steps or another seed; an unstable model can still serve MPC over a "
               "short horizon, but check its open-loop figures first", file=sys.stderr)
     return 0
+
+
+def _training_plant(args, ds):
+    """The stamp a trained model records: ``--plant``'s, else the dataset's (``collect`` records it); a ``--plant``
+    other than the dataset's plant is refused by name."""
+    from_data = data_plant_stamp(ds)
+    if args.plant is None:
+        return from_data
+    stamp = plant_stamp(args)
+    if from_data is not None and from_data.fingerprint != stamp.fingerprint:
+        raise ValueError(f"--data {args.data} was collected on {from_data.plant} (plant fingerprint "
+                         f"{from_data.fingerprint}) but --plant is {stamp.plant} (fingerprint {stamp.fingerprint}); "
+                         "train on data of the plant the model is for")
+    return stamp
+
+
+def _dated(report, data: str):
+    """``report`` with what it was computed on and when (UTC)."""
+    import dataclasses
+    from datetime import datetime, timezone
+
+    return dataclasses.replace(report, data=data,
+                               computed=datetime.now(timezone.utc).isoformat(timespec="seconds"))
 
 
 def _init_model(path, n_node: int, nu: int, dt: float):
@@ -205,6 +239,10 @@ def cmd_evaluate(args) -> int:
     if not Path(args.data).is_file():
         raise FileNotFoundError(f"--data: no such file: {args.data}")
     ds = _load_dataset(args.data)
+    against = plant_stamp(args) if plant is not None else data_plant_stamp(ds)
+    if against is not None:  # each model trained on the plant of the data (or forced, loudly)
+        for path in paths:
+            check_model_plant(args, path, against)
     if plant is not None and ds.x.shape[-2] != plant.n_node:
         raise ValueError(f"--data {args.data} has M={ds.x.shape[-2]} nodes but the plant has M={plant.n_node} "
                          f"(collect the data on it: `gnnmpc-lite collect --plant {args.plant}"
@@ -230,30 +268,92 @@ def _is_trunk_data(ds) -> bool:
 
 
 def cmd_report(args) -> int:
-    from ..io import load_model, load_report, save_model
-    from ..registry import on_plant
-    from ..train.stability import plot_stability, rest_from_data, stability_report
-
     path = Path(args.model)
     if args.max_states < 1:
         raise ValueError(f"`--max-states` must be >= 1, got {args.max_states}")
     if not path.is_file():
         raise FileNotFoundError(f"MODEL: no such model file: {path}")
+    if getattr(args, "stamp_plant", None) is not None:
+        return _stamp_plant(args, path)
+    if args.data is None:
+        return _stored_report(args, path)
+    return _computed_report(args, path)
+
+
+def _stamp_plant(args, path) -> int:
+    """``report MODEL --stamp-plant P``: record ``P``'s fingerprint in a model file of any kind (metadata only)."""
+    from ..io import load_plant_stamp, update_model_file
+    from ..sim.fingerprint import plant_fingerprint
+
+    spec = None if str(args.stamp_plant) == "builtin" else args.stamp_plant
+    others = [name for name in ("data", "plant", "plot") if getattr(args, name, None) is not None]
+    if others:
+        raise ValueError(f"--stamp-plant stamps the file and does nothing else; got also --{', --'.join(others)}")
+    if _inside(path, DATA) and not args.force:
+        raise ValueError(f"{path} is a shipped file in the checkout's data/; pass --force to stamp it there")
+    stamp = plant_fingerprint(spec)
+    old = load_plant_stamp(path)  # a model file of any kind, checked before anything is written
+    check_output_path(path, own=MODEL_FILE)
+    update_model_file(path, plant=stamp)
+    print(f"{path}: records the plant {stamp.plant} (fingerprint {stamp.fingerprint}"
+          + (", a family: members of every size match" if stamp.family else "") + ")"
+          + ("" if old is None else f"; it recorded {old.plant} ({old.fingerprint})"))
+    return 0
+
+
+def _plant_line(path) -> str:
+    from ..io import load_plant_stamp
+
+    stamp = load_plant_stamp(path)
+    if stamp is None:
+        return "plant: not recorded (the plant it was trained on is unknown)"
+    return f"plant: trained on {stamp.plant} (fingerprint {stamp.fingerprint}" + (", a family)" if stamp.family else ")")
+
+
+def _stored_report(args, path) -> int:
+    """``report MODEL`` without ``--data``: the report stored in the file, with what and when it was computed on."""
+    from ..io import load_report, model_kind
+
+    if getattr(args, "plot", None) is not None:
+        raise ValueError("--plot needs --data: the figure is computed from a held-out dataset")
+    kind = model_kind(path)
+    if kind != "gnn":
+        raise ValueError(f"{path} is a {kind} model; only a GNN model file holds a stability report")
+    if args.plant is not None:
+        check_model_plant(args, path)
+    report = load_report(path)
+    if report is None:
+        raise ValueError(f"{path} holds no stored stability report; compute one with `gnnmpc-lite report {path} --data "
+                         "DATASET` (a held-out dataset of its plant, e.g. data/trunk_eval.npz for the built-in trunk; "
+                         "--no-store to print it only)")
+    print(f"{path.name}: stored stability report ({report.provenance()}); --data DATASET recomputes it")
+    print(f"  {_plant_line(path)}")
+    for line in report.lines():
+        print(f"  {line}", file=sys.stderr if line.startswith("WARNING") else sys.stdout)
+    return 0
+
+
+def _computed_report(args, path) -> int:
+    """``report MODEL --data D``: the report computed on ``D``, stored in the file unless it is shipped or
+    ``--no-store``."""
+    from ..io import load_model, load_report, update_model_file
+    from ..registry import on_plant
+    from ..train.stability import plot_stability, rest_from_data, stability_report
+
     plot = getattr(args, "plot", None)
     if plot is not None:  # checked before any work, like every output path
         check_output_path(plot, plot=True, force=args.force)
     stored = load_model(path)  # a GNN model (the report linearizes it)
     plant = None if args.plant is None else plant_for_structure(args)
     model = stored if plant is None else on_plant(stored, plant, name=str(path))  # a family GNN onto a member
-    store = not args.no_store
+    store, why_not = not args.no_store, ""
+    if store and model is not stored:
+        store, why_not = False, (f"the report is of the model moved onto the {plant.n_node}-node member, not of "
+                                 "the file's")
+    if store and _inside(path, DATA) and not args.force:  # nothing is written into data/ (not even a probe)
+        store, why_not = False, f"{path} is a shipped file in the checkout's data/ (--force stores it there)"
     if store:
-        if model is not stored:
-            raise ValueError(f"--plant has M={plant.n_node} nodes and {path} M={stored.graph.n_node}: the report is "
-                             f"of the model moved onto the member, not of the file's; pass --no-store to print it")
         check_output_path(path, own=MODEL_FILE)
-        if _inside(path, DATA) and not args.force:
-            raise ValueError(f"{path} is a shipped file in the checkout's data/; pass --no-store to print its report "
-                             "only, or --force to replace the report stored in it")
     ds = _load_dataset(args.data)
     if (ds.x.shape[-2], ds.u.shape[-1]) != (model.graph.n_node, model.nu) or not same_period(ds.dt, model.dt):
         raise ValueError(f"--data {args.data} has M={ds.x.shape[-2]} nodes, nu={ds.u.shape[-1]}, dt={ds.dt} s but "
@@ -261,22 +361,25 @@ def cmd_report(args) -> int:
                          + ("" if model is stored else " on the plant's member"))
     if plant is not None:
         _matching(plant, model.graph.n_node, model.nu, model.dt)
+    against = plant_stamp(args) if plant is not None else data_plant_stamp(ds)
+    if against is not None:
+        check_model_plant(args, path, against)
     rest = plant.rest_state() if plant is not None else rest_from_data(ds.x)
     t0 = time.perf_counter()
-    report = stability_report(model, rest, ds.x, ds.u, max_states=args.max_states)
     where = f"rest of {Path(args.plant).name}" if plant is not None else "rest from the data's initial states"
+    report = _dated(stability_report(model, rest, ds.x, ds.u, max_states=args.max_states),
+                    f"{Path(args.data).name} ({ds.n_traj} trajectories; {where})")
     print(f"{path.name} on {Path(args.data).name} ({ds.n_traj} trajectories; {where}; "
           f"{time.perf_counter() - t0:.1f} s):")
+    print(f"  {_plant_line(path)}")
     for line in report.lines():
         print(f"  {line}", file=sys.stderr if line.startswith("WARNING") else sys.stdout)
     if store:
-        old = None
-        try:
-            old = load_report(path)
-        except ValueError:
-            pass
-        save_model(path, model, report=report)  # atomic: a temporary file renamed over the model
+        old = load_report(path)
+        update_model_file(path, report=report)  # atomic; the weights and the plant stamp are kept as they are
         print(f"stored in {path}" + ("" if old is None else " (replacing the report it held)"))
+    elif why_not:
+        print(f"not stored: {why_not}")
     if plot is not None:
         horizon = max(report.horizons_s, default=1.0)
         plot_stability(model, rest, ds.x, ds.u, plot, horizon_s=horizon, tol=report.tol,

@@ -1,6 +1,8 @@
 """CLI workflow of a new robot: collect --free-decay, train --init / --stability-weight / --time-budget, report
 (stored in the model file), and evaluate's paper column only for the trunk."""
 
+import re
+
 import numpy as np
 import pytest
 
@@ -54,8 +56,21 @@ def test_train_init_continues_report_stores_and_evaluate_shows_paper_only_for_th
     ref = stability_report(b, rest_from_data(ds.x), ds.x, ds.u, max_states=20)
     assert stored.rho_rest == pytest.approx(ref.rho_rest, rel=1e-12)
     assert stored.rmse_mean_mm == pytest.approx(ref.rmse_mean_mm, rel=1e-12) and "stored in" in out
-    assert main(["report", str(DEFAULT_MODEL), "--data", str(DEFAULT_EVAL)]) == 2  # shipped: refused
-    assert "--no-store" in capsys.readouterr().err
+    assert stored.data == f"{data.name} ({ds.n_traj} trajectories; rest from the data's initial states)"
+    assert re.fullmatch(r"\d{4}-\d\d-\d\dT\d\d:\d\d:\d\d\+00:00", stored.computed)
+    # report MODEL alone: the stored report, with what and when it was computed on
+    assert main(["report", str(second)]) == 0
+    out, err = capsys.readouterr()
+    assert f"computed on {stored.data} at {stored.computed}" in out
+    assert all(line in (err if line.startswith("WARNING") else out) for line in stored.lines())
+    # a shipped model: evaluated on a shipped dataset, printed, and nothing written into data/
+    before = {p.name: (p.stat().st_mtime_ns, p.read_bytes()) for p in DEFAULT_MODEL.parent.glob("*.npz")}
+    folder = DEFAULT_MODEL.parent.stat().st_mtime_ns
+    assert main(["report", str(DEFAULT_MODEL), "--data", str(DEFAULT_EVAL), "--max-states", "5"]) == 0
+    out = capsys.readouterr().out
+    assert "not stored" in out and "spectral radius at rest" in out
+    assert {p.name: (p.stat().st_mtime_ns, p.read_bytes()) for p in DEFAULT_MODEL.parent.glob("*.npz")} == before
+    assert DEFAULT_MODEL.parent.stat().st_mtime_ns == folder  # not even a probe file created and removed
     # report --plot: the figure is written (a bad suffix refused before any work); its error curve is Table I's
     # RMSE per window when averaged over the steps
     pytest.importorskip("matplotlib")
