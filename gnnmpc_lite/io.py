@@ -288,12 +288,11 @@ def update_model_file(path, *, report=None, plant=None) -> Path:
     version = int(a.pop("version"))
     a.pop("format")
     save_arrays(path, a, fmt=fmt, version=version)
-    if fmt == MODEL_FORMAT:  # validated on the way back, as every reader will load it
+    back, _ = _model_arrays(path)  # validated on the way back: every entry as written, every CRC-32 checked
+    if set(back) - {"format", "version"} != set(a) or not all(back[k].tobytes() == a[k].tobytes() for k in a):
+        raise ValueError(f"{path} does not read back as written")
+    if fmt == MODEL_FORMAT:
         load_model(path)
-    else:
-        from .baselines.files import load_baseline
-
-        load_baseline(path, model_kind(path))
     return Path(path)
 
 

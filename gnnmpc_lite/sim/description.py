@@ -21,7 +21,7 @@ from .plant_schema import (MAX_DEPTH, MAX_FILE_BYTES, MAX_INPUT_MAP_ENTRIES, MAX
                            PLANT_VERSION, TRUNK_KEYS, plant_description, read_text)
 
 __all__ = ["FAMILY_GENERATORS", "MAX_DEPTH", "MAX_FILE_BYTES", "MAX_INPUT_MAP_ENTRIES", "MAX_LINKS", "MAX_LINKS_ASL",
-           "PLANT_FORMAT", "PLANT_VERSION", "load_plant", "plant_description"]
+           "PLANT_FORMAT", "PLANT_VERSION", "load_plant", "mjcf_includes", "plant_description"]
 
 
 def _input_map(spec):
@@ -32,7 +32,8 @@ def _input_map(spec):
     return np.asarray(spec, dtype=float)
 
 
-def _includes(text: str) -> list:
+def mjcf_includes(text: str) -> list:
+    """The ``file`` names of an MJCF text's ``<include>`` elements, in order."""
     return re.findall(r"<include\s+file\s*=\s*[\"']([^\"']+)[\"']", text)
 
 
@@ -51,7 +52,7 @@ def _mjcf_spec(file: Path, path):
     try:
         if stripped == text:
             return mujoco.MjSpec.from_file(str(file))
-        include, queue = {}, _includes(stripped)
+        include, queue = {}, mjcf_includes(stripped)
         while queue:
             name = queue.pop()
             if name in include:
@@ -60,7 +61,7 @@ def _mjcf_spec(file: Path, path):
                 raise ValueError("more than 256 include files")
             part = without_unused_plugins(read_text(file.parent / name, f"{str(path)!r}: include file"))
             include[name] = part.encode()
-            queue.extend(_includes(part))
+            queue.extend(mjcf_includes(part))
         spec = mujoco.MjSpec.from_string(stripped, include=include)
     except ValueError as exc:
         first = str(exc).strip().splitlines()[0][:160] if str(exc).strip() else type(exc).__name__
@@ -151,7 +152,8 @@ def load_plant(path, *, n_node: int | None = None, **plant_kwargs):
         file = Path(model["path"])
         file = file if file.is_absolute() else desc["_dir"] / file
         if not file.is_file():
-            raise ValueError(f"{str(path)!r}: model file not found: {str(file)!r}")
+            raise ValueError(f"{str(path)!r}: model file not found: {str(file.resolve())!r} (\"model.path\" is "
+                             f"{model['path']!r}, relative to the description's folder)")
         if file.suffix == ".mjb":
             import mujoco
 

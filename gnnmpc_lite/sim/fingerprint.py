@@ -64,13 +64,13 @@ def _trunk(args: dict, n_node) -> dict:
 
 def _files(file: Path) -> dict:
     """``{name: sha256}`` of an MJCF file and the ``<include>`` files it names, resolved next to it."""
-    from .description import _includes
+    from .description import mjcf_includes
     from .plant_schema import read_text
 
     out = {"": _sha256(file.read_bytes())}
     if file.suffix == ".mjb":
         return out
-    queue = _includes(read_text(file, "model file"))
+    queue = mjcf_includes(read_text(file, "model file"))
     while queue:
         name = queue.pop()
         if name in out or len(out) > 256:
@@ -78,7 +78,7 @@ def _files(file: Path) -> dict:
         part = file.parent / name
         out[name] = _sha256(part.read_bytes()) if part.is_file() else "missing"
         if part.is_file():
-            queue.extend(_includes(read_text(part, "include file")))
+            queue.extend(mjcf_includes(read_text(part, "include file")))
     return out
 
 

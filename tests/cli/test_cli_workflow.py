@@ -2,6 +2,7 @@
 (stored in the model file), and evaluate's paper column only for the trunk."""
 
 import re
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -10,6 +11,8 @@ from gnnmpc_lite.cli import main
 from gnnmpc_lite.data import DEFAULT_EVAL, DEFAULT_MODEL, load_dataset
 from gnnmpc_lite.io import load_model, load_report
 from gnnmpc_lite.train.stability import rest_from_data, stability_report
+
+ROOT = Path(__file__).resolve().parents[2]
 
 pytest.importorskip("mujoco", reason="the trunk simulator needs the `sim` extra (mujoco)")
 
@@ -36,7 +39,15 @@ def test_train_init_continues_report_stores_and_evaluate_shows_paper_only_for_th
     data, first, second = tmp_path / "d.npz", tmp_path / "a.npz", tmp_path / "b.npz"
     assert main(["collect", "--out", str(data), "--n-traj", "2", "--seconds", "1", "--seed", "3"]) == 0
     assert main(["train", "--data", str(data), "--out", str(first), "--epochs", "2"]) == 0
-    capsys.readouterr()
+    from gnnmpc_lite.io import load_plant_stamp
+    from gnnmpc_lite.sim.fingerprint import plant_fingerprint
+
+    assert load_dataset(data).meta["plant_stamp"]["fingerprint"] == plant_fingerprint().fingerprint
+    assert load_plant_stamp(first) == plant_fingerprint()  # collect recorded the plant, train copied it
+    assert "trained on the built-in trunk" in capsys.readouterr().out
+    asl = ["--plant", str(ROOT / "data" / "plants" / "asl_trunk.json")]  # data of one plant labelled as another
+    assert main(["train", "--data", str(data), "--out", str(tmp_path / "c.npz"), "--epochs", "1", *asl]) == 2
+    assert "was collected on the built-in trunk" in capsys.readouterr().err
     # --init: the continued run starts from the first model (same normalisation, its loss as the start)
     assert main(["train", "--data", str(data), "--out", str(second), "--epochs", "1", "--init", str(first),
                  "--lr", "1e-12", "--stability-weight", "10", "--time-budget", "600"]) == 0
