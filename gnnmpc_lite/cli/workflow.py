@@ -137,7 +137,7 @@ def cmd_train(args) -> int:
     t0 = time.perf_counter()
     hist = fit(model, x[:split], u[:split], y[:split], config=cfg, val=(x[split:], u[split:], y[split:]),
                trajectories=(ds.x[:n_tr], ds.u[:n_tr]), val_trajectories=(ds.x[n_tr:], ds.u[n_tr:]),
-               normalize=init is None, rest=rest)
+               normalize=init is None, rest=rest, log=print)
     seconds = time.perf_counter() - t0
     if hist.diverged:  # the weights turned non-finite: never write a model (nor its history) from such a run
         raise ValueError(f"training diverged ({hist.stopped}); no model written to {args.out} (try a smaller --lr "

@@ -5,8 +5,9 @@ from .controller import Preparation, SQPRTIController
 from .offset_free import OffsetFree
 from .options import EXACT, FAST, Fresh, Hooks, RTIOptions, Reuse
 from .references import Reference, circle, figure_eight, from_trajectory, rest
+from .summary import TrackingSummary
 from .tracking import TRUNK_TUNING, TrackingResult, run_tracking, trunk_controller
 
 __all__ = ["EXACT", "FAST", "Fresh", "Hooks", "OffsetFree", "Preparation", "RTIOptions", "Reference", "Reuse",
-           "SQPRTIController", "TRUNK_TUNING", "TrackingResult", "circle", "figure_eight",
+           "SQPRTIController", "TRUNK_TUNING", "TrackingResult", "TrackingSummary", "circle", "figure_eight",
            "from_trajectory", "rest", "run_tracking", "trunk_controller"]

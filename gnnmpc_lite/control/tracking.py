@@ -25,9 +25,11 @@ import numpy as np
 
 from .._checks import same_period
 from ..qp import QPSettings, QPSolver
+from ..progress import ProgressBar, progress_on
 from ..timing import blas_threads
 from .controller import SQPRTIController
 from .options import EXACT, Hooks, RTIOptions
+from .summary import TrackingSummary
 from ..ocp import tracking_ocp
 
 __all__ = ["STEP_HOLD_S", "TRUNK_TUNING", "TUNING_HALF_RANGE", "TrackingResult", "controller_label",
@@ -101,17 +103,18 @@ class TrackingResult:
         return {"mean_xy_error_mm": float(np.mean(np.hypot(d[:, 0], d[:, 1]))),
                 "mean_z_error_mm": float(np.mean(np.abs(d[:, 2]))), "mean_signed_z_mm": float(np.mean(d[:, 2]))}
 
-    def summary(self) -> dict:
-        """``mean_error_mm, max_error_mm, step_time_median_ms, step_time_p95_ms, step_time_max_ms, qp_failures``."""
+    def summary(self) -> TrackingSummary:
+        """``mean_error_mm, max_error_mm, step_time_median_ms, step_time_p95_ms, step_time_max_ms, qp_failures``: a
+        ``dict`` whose ``str`` is one line of rounded figures with units (:class:`TrackingSummary`)."""
         e, st = self.errors_mm, 1e3 * self.timings["total"]
-        return {
+        return TrackingSummary({
             "mean_error_mm": float(np.mean(e)),
             "max_error_mm": float(np.max(e)),
             "step_time_median_ms": float(np.median(st)),
             "step_time_p95_ms": float(np.percentile(st, 95)),
             "step_time_max_ms": float(np.max(st)),
             "qp_failures": int(self.qp_failures),
-        }
+        })
 
     def periods(self, budget_ms: float | None = None) -> dict:
         r"""The control period's thread CPU over the tracking steps (ms): ``period_median_ms``, ``period_p95_ms``,
@@ -246,8 +249,10 @@ def run_tracking(plant, controller: SQPRTIController, reference, seconds: float 
         Record the MPC plan's predicted end-effector path every this many tracking steps (0: never).
     seed : int, optional
         Passed to ``plant.reset``.
-    progress : callable, optional
-        Called as ``progress(step, total)`` every 100 steps.
+    progress : None, bool or callable
+        A bar of the steps on stderr: ``None`` (default) only when stderr is a terminal, ``True`` always,
+        ``False`` never (:mod:`gnnmpc_lite.progress`); a callable is called as ``progress(step, total)`` every 100
+        steps instead.
     threads : int or None
         BLAS threads during the loop (:func:`blas_threads`); ``None`` leaves the BLAS default.
 
@@ -261,6 +266,8 @@ def run_tracking(plant, controller: SQPRTIController, reference, seconds: float 
     if T < 1:
         raise ValueError(f"`seconds` must cover at least one step, got {seconds}")
     S = int(round(settle_seconds / plant.dt))
+    if not callable(progress):
+        progress = ProgressBar("steps") if progress_on(progress) else None
     node = int(reference.tracked[-1])
     padded = reference.hold_start(S)
     controller.reset()
@@ -289,7 +296,7 @@ def _loop(plant, controller, padded, S, T, node, plan_every, seed, progress) -> 
         x = plant.step(u)
         if k >= 0:
             xs[k + 1] = _true_state(plant, x)
-        if progress is not None and (n + 1) % 100 == 0:
+        if progress is not None and ((n + 1) % 100 == 0 or n + 1 == S + T):
             progress(n + 1, S + T)
     return TrackingResult(t=np.arange(T + 1) * plant.dt, x=xs, x_ref=x_ref, u=us, node=node,
                           timings=controller.timings, statuses=list(controller.statuses),

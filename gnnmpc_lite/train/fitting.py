@@ -23,9 +23,12 @@ node MLP :math:`\phi` -> sum aggregation -> edge MLP :math:`\psi`.
 
 from __future__ import annotations
 
+import sys
+
 import numpy as np
 
 from .._checks import as_float_array
+from ..progress import progress_on
 from ..gnn.model import NX, GNNDynamics, Normalization
 from .rollout import Windows, gather_windows, rollout_loss_and_grads
 from .loop import History, TrainConfig, train_loop
@@ -138,7 +141,8 @@ def _add_l2(model, grads, l2):
 
 
 def fit(model: GNNDynamics, x, u, x_next, *, config: TrainConfig | None = None, val=None, weight=None,
-        normalize: bool = True, log=print, trajectories=None, val_trajectories=None, rest=None) -> History:
+        normalize: bool = True, log=None, trajectories=None, val_trajectories=None, rest=None,
+        progress=None) -> History:
     r"""Train ``model`` in place on one-step samples :math:`(x_s, u_s, x_{s,+})` [and rollout windows].
 
     Parameters
@@ -158,7 +162,11 @@ def fit(model: GNNDynamics, x, u, x_next, *, config: TrainConfig | None = None, 
         Fit the model's :class:`Normalization` to the training split first (pooled over nodes: see
         :func:`fit_normalization`).
     log : callable or None
-        Receives one line per epoch: epoch, train and validation loss, learning rate, elapsed time.
+        Receives one line per epoch: epoch, train and validation loss, learning rate, elapsed time (and the stop);
+        given, it is used whatever ``progress`` says.
+    progress : None or bool
+        Without ``log``: print those lines to stderr, ``None`` only when stderr is a terminal
+        (:mod:`gnnmpc_lite.progress`), ``True`` always, ``False`` never.
     trajectories : tuple of (x (n, T+1, M, 6), u (n, T, nu)), optional
         Training trajectories for the rollout loss (required when ``config.rollout_steps > 1``); each minibatch
         draws ``config.windows_per_batch`` windows of ``H + 1`` states at random.
@@ -179,6 +187,11 @@ def fit(model: GNNDynamics, x, u, x_next, *, config: TrainConfig | None = None, 
     config = TrainConfig() if config is None else config
     if not isinstance(config, TrainConfig):
         raise TypeError(f"`config` must be a TrainConfig, got {type(config).__name__}")
+    if log is not None and not callable(log):
+        raise TypeError(f"`log` must be a callable or None, got {type(log).__name__}")
+    if progress_on(progress) and log is None:
+        def log(line):
+            print(line, file=sys.stderr, flush=True)
     x, u, x_next = _check_data(x, u, x_next, model)
     rng = np.random.default_rng(config.seed)
     if val is None:
