@@ -1,6 +1,6 @@
 """The local trunk family's GNN: collect small members, train one model, check its transfer to M = 100 and 1000.
 
-Recipe (issue 18): trajectories of the members ``--train-sizes`` (default 6, 12 and 30 discs, all <= 30) are
+Recipe: trajectories of the members ``--train-sizes`` (default 6, 12 and 30 discs, all <= 30) are
 collected with the same input sequences, so the members stack into one disjoint graph of 48 nodes with their node
 attributes and rest states (:mod:`gnnmpc_lite.sim.local_family`); the library's own ``fit`` trains on it (the
 rollout loss, patience schedule; per-node weights by default, the pooled weight with ``--pooled-weight``, which the
@@ -89,7 +89,7 @@ def member_model(model, m: int):
 def spectral_radius_at_rest(model, m: int, dense_max: int = 600) -> float:
     r""":math:`\rho(A)` of the ``m``-disc member's linearization at rest, zero input: dense up to ``6M = dense_max``,
     then :func:`gnnmpc_lite.train.stability.sparse_spectral_radius` (Arnoldi, shift-invert on a ring of the circle and a
-    climb to the top of the eigenvalue branch; issue 30 item 6: the old search missed the top complex pair)."""
+    climb to the top of the eigenvalue branch: a search from the real axis can miss the top complex pair)."""
     from gnnmpc_lite.sim.local_family import rest_states
     from gnnmpc_lite.train.stability import sparse_spectral_radius
 

@@ -20,7 +20,7 @@ Rounds alternate the configurations (rotating their order) so load changes hit a
 the figure (wall time beside it). Reported: median and p95 of the whole period's CPU (feedback + preparation) and of
 the feedback phase alone, each lever's ratio to the previous configuration and to ``base``, the EE error of the
 timed steps as a fraction of the radius, and the budget: the time of 1 GFLOP at this run's single-thread dgemm rate
-(the slower of before and after). Target (issue "1000 nodes at 100 Hz"): period <= budget, feedback <= budget / 5.
+(the slower of before and after). Target (1000 nodes at 100 Hz): period <= budget, feedback <= budget / 5.
 
 ``--errors M``: each configuration's closed-loop error on the M-disc member over ``--error-steps`` steps (the
 levers are kept only where the error stays within 5 % of ``base``); ``--trunk``: the same on the 4-node trunk's

@@ -1,4 +1,4 @@
-"""Scalability in closed loop, M = 1 to 1000 nodes, frozen vs full sensitivities (issues 13 and 18; the paper's figure).
+"""Scalability in closed loop, M = 1 to 1000 nodes, frozen vs full sensitivities (the paper's figure).
 
 For every M: the local trunk family's member with M discs, every disc a node, simulated in MuJoCo at every size
 (:mod:`gnnmpc_lite.sim.local_family`: free discs, O(M) per step), and the shipped family model
@@ -190,7 +190,7 @@ def print_table(rows, gflops: float | None = None) -> None:
 
 
 def check_targets(rows, gflops: float) -> list[str]:
-    """The issue's targets as printable lines (measured value, target, met or missed)."""
+    """The targets as printable lines (measured value, target, met or missed)."""
     lines = []
 
     def line(text, value, ok):

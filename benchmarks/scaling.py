@@ -116,7 +116,7 @@ def print_table(rows, peak_gflops: float | None = None) -> None:
 
 
 def check_targets(rows, peak_gflops: float, budget_s: float = 10.0) -> list[str]:
-    """The issue's targets as printable lines (measured value, target, met or missed)."""
+    """The targets as printable lines (measured value, target, met or missed)."""
     by_m = {r["M"]: r for r in rows}
     lines = []
 

@@ -53,8 +53,16 @@ def benchmark_names() -> dict:
                 doc = ast.get_docstring(ast.parse(f.read_text())) or ""
             except (OSError, SyntaxError, ValueError):
                 doc = ""
-            out[f.stem] = doc.strip().splitlines()[0] if doc.strip() else ""
+            out[f.stem] = _plain(doc.strip().splitlines()[0]) if doc.strip() else ""
     return out
+
+
+def _plain(text: str) -> str:
+    """A docstring line as plain text for the terminal: ``code`` and :role:`target` without their RST markup."""
+    import re
+
+    text = re.sub(r":[a-z]+:`~?([^`]+)`", r"\1", text)
+    return text.replace("``", "")
 
 
 def cmd_bench(args) -> int:
@@ -64,9 +72,15 @@ def cmd_bench(args) -> int:
                                 "`pip install -e .`)")
     if args.which is None:
         print("benchmarks (run one with `gnnmpc-lite bench NAME [--help | --quick | ...]`):")
-        width = max(map(len, names)) + 2
+        aliases = {}
+        for alias, target in BENCH_ALIASES.items():
+            aliases.setdefault(target, []).append(alias)
+        shown = {name: name + "".join(f" | {a}" for a in aliases.get(name, ())) for name in names}
+        width = max(map(len, shown.values())) + 2
         for name, doc in names.items():
-            print(f"  {name:<{width}}{doc}")
+            print(f"  {shown[name]:<{width}}{doc}")
+        if aliases:
+            print("  (NAME | ALIAS: either name runs it)")
         return 0
     which = BENCH_ALIASES.get(args.which, args.which)
     if which not in names:

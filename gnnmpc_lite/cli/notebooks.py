@@ -8,11 +8,16 @@ figures in ``NAME_files/``. The notebooks in git stay output-free; only the rend
 the load average, this machine's dgemm rate and the commit (one row per notebook and mode; rows of notebooks not
 run again are kept). ``--time-only`` executes and records the time without rewriting the markdown (for the fast
 runs' times beside the full renderings).
+
+A rendered copy is *stale* when its code cells differ from its notebook's (:func:`stale_notebooks`, a comparison of
+source text, nothing executed): ``gnnmpc-lite docs --check`` lists the stale copies (exit code 1 if any), and
+``gnnmpc-lite docs --stale`` renders exactly those, so one command brings every copy up to date.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import re
 import subprocess
@@ -26,6 +31,49 @@ INLINE = "module://matplotlib_inline.backend_inline"
 INDEX = "README.md"
 HEADER = ("| notebook | mode | run time (s) | load average (1 min) | dgemm (GFLOP/s) | commit |\n"
           "| --- | --- | ---: | ---: | ---: | --- |\n")
+
+
+#: A fenced Python block as the markdown exporter writes a code cell (and as a markdown cell may hold one).
+FENCE = re.compile(r"^```python\n(.*?)\n```$", re.S | re.M)
+
+
+def rendered_code(text: str) -> list[str]:
+    """The fenced Python blocks of a rendered copy's markdown, in order (outputs are indented, never fenced)."""
+    return FENCE.findall(text)
+
+
+def notebook_code(path) -> list[str]:
+    """The blocks a rendering of the notebook at ``path`` must hold, in order: each code cell's source, and the
+    fenced Python blocks inside its markdown cells (read as JSON: nothing is executed or imported)."""
+    cells = json.loads(Path(path).read_text(encoding="utf-8")).get("cells", [])
+    out = []
+    for cell in cells:
+        source = cell.get("source", "")
+        source = "".join(source) if isinstance(source, list) else source
+        if cell.get("cell_type") == "code":
+            out.append(source)
+        elif cell.get("cell_type") == "markdown":
+            out.extend(FENCE.findall(source))
+    return out
+
+
+def stale_notebooks(paths=None, out: Path | None = None) -> dict[str, str]:
+    """``{notebook name: why}`` of every notebook in ``paths`` (default every ``notebooks/*.ipynb``) whose rendered
+    copy ``out/NAME.md`` (default ``docs/notebooks/``) is missing or has other code cells than the notebook."""
+    out = ROOT / "docs" / "notebooks" if out is None else Path(out)
+    stale = {}
+    for p in paths or sorted(NOTEBOOKS.glob("*.ipynb")):
+        p = Path(p)
+        md = out / f"{p.stem}.md"
+        if not md.is_file():
+            stale[p.stem] = f"no rendered copy {md}"
+            continue
+        want, got = notebook_code(p), rendered_code(md.read_text(encoding="utf-8"))
+        if want != got:
+            i = next((k for k, (a, b) in enumerate(zip(want, got)) if a != b), min(len(want), len(got)))
+            stale[p.stem] = (f"code block {i + 1} differs" if i < min(len(want), len(got)) else
+                             f"{len(want)} code blocks in the notebook, {len(got)} in {md.name}")
+    return stale
 
 
 def _commit() -> str:
@@ -125,8 +173,10 @@ def update_index(out: Path, rows: dict[str, str]) -> None:
             "wall times on a shared 2-core machine; the load average and the single-thread dgemm rate say how busy\n"
             "it was.\n\n"
             + HEADER + "".join(old[k] + "\n" for k in sorted(old))
-            + "\nRender again with `gnnmpc-lite docs` (every notebook, full runs; ~5 min each at most) or\n"
-              "`gnnmpc-lite docs notebooks/07_baselines.ipynb`; `--fast --time-only` records the short run's time.\n")
+            + "\nRender again with `gnnmpc-lite docs --stale` (the notebooks whose code cells differ from their\n"
+              "rendered copy's; `gnnmpc-lite docs --check` lists them, and a test fails on them), `gnnmpc-lite docs`\n"
+              "(every notebook, full runs; ~5 min each at most) or `gnnmpc-lite docs notebooks/07_baselines.ipynb`;\n"
+              "`--fast --time-only` records the short run's time.\n")
     write_atomic(index, text)
 
 
@@ -139,6 +189,11 @@ def add_arguments(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--timeout", type=int, default=900, help="seconds allowed per cell")
     ap.add_argument("--time-only", action="store_true",
                     help="only execute and record the run time in the index, keep the rendered markdown")
+    ap.add_argument("--stale", action="store_true",
+                    help="render only the notebooks whose rendered copy's code cells differ from the notebook's (or "
+                         "that have none), so one command brings every copy up to date")
+    ap.add_argument("--check", action="store_true",
+                    help="execute nothing: list the stale rendered copies and exit with code 1 if there is one")
 
 
 def run(args) -> int:
@@ -147,6 +202,18 @@ def run(args) -> int:
     for p in paths:  # every input checked before the first (long) execution
         if not Path(p).is_file() or Path(p).suffix != ".ipynb":
             raise FileNotFoundError(f"not a notebook file: {p}")
+    if getattr(args, "check", False) or getattr(args, "stale", False):
+        stale = stale_notebooks(paths, args.out)
+        for name, why in stale.items():
+            print(f"{name}: stale ({why})")
+        if getattr(args, "check", False):
+            print(f"{len(stale)} of {len(paths)} rendered copies stale" + (f"; render them with `gnnmpc-lite docs "
+                  "--stale`" if stale else ""))
+            return 1 if stale else 0
+        paths = [p for p in paths if Path(p).stem in stale]
+        if not paths:
+            print("every rendered copy is up to date")
+            return 0
     if not args.timeout >= 1:  # nbclient reads 0 or a negative timeout as "no limit"
         raise ValueError(f"`--timeout` must be a whole number of seconds >= 1 per cell, got {args.timeout}")
     try:

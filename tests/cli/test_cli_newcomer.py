@@ -87,8 +87,23 @@ def test_bench_without_a_name_lists_the_benchmarks_and_runs_none(capsys, monkeyp
     for name in ("scaling", "tracking", "baselines", "hil", "linearize"):
         line = next(ln for ln in out.splitlines() if ln.split()[:1] == [name])
         assert len(line.split()) > 3, line  # the benchmark's one-line description beside its name
+    assert "``" not in out and ":mod:" not in out  # plain text, no RST markup
+    assert not re.search(r"\bissues? \d+|#\d+", out), out  # no internal issue numbers
+    from gnnmpc_lite.cli.app import BENCH_ALIASES
+
+    for alias, target in BENCH_ALIASES.items():  # the aliases the docs use are listed beside their benchmark
+        assert any(ln.split()[:3] == [target, "|", alias] for ln in out.splitlines()), (alias, out)
     assert main(["bench", "no_such_bench"]) == 2
     assert "unknown benchmark 'no_such_bench'" in capsys.readouterr().err
+
+
+def test_every_bench_name_the_docs_use_runs_a_benchmark():
+    from gnnmpc_lite.cli.app import BENCH_ALIASES, benchmark_names
+
+    pages = [ROOT / "README.md", *sorted((ROOT / "docs").rglob("*.md"))]
+    used = {m for page in pages for m in re.findall(r"gnnmpc-lite bench ([a-z_]+)", page.read_text())}
+    assert "hardware" in used
+    assert used <= set(benchmark_names()) | set(BENCH_ALIASES), sorted(used - set(benchmark_names()))
 
 
 def test_bench_hardware_is_table_two(capsys):
