@@ -26,7 +26,9 @@ from ..data import DATA_DIR as DATA
 from ..data import DEFAULT_EVAL, DEFAULT_MODEL  # noqa: F401 (tests read the defaults here)
 from .outputs import PLOT_FORMATS, check_output_path
 from ..control.member import RADIUS_FRACTION
+from ..control.tracking import TUNING_HALF_RANGE
 from ..hardware.robot import MocapError
+from ..train.loop import TrainConfig
 
 __all__ = ["PLOT_FORMATS", "benchmark_names", "build_parser", "check_output_path", "main",
            "plant_from_args", "track_main"]
@@ -163,6 +165,10 @@ DESCRIPTIONS = {
 }
 
 
+_TC = TrainConfig()  # the schedule --lr's help states
+_H = TUNING_HALF_RANGE  # the input range --input-weight's help states the weight for
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="gnnmpc-lite", description="Graph Neural MPC with local condensing: "
                                      "closed-loop tracking, data collection, training, evaluation and benchmarks.",
@@ -213,10 +219,14 @@ def build_parser() -> argparse.ArgumentParser:
                         "(gnnmpc_lite.control.offset_free; default: off)")
     p.add_argument("--force-plant", action="store_true", help=FORCE_PLANT_HELP)
     p.add_argument("--input-weight", type=float, default=None, metavar="R",
-                   help="input-level weight r of the OCP per mm^2 of input instead of the tuning's 1e-3; the "
-                        "trunk's height barely responds to the inputs at a fixed horizontal position, so "
-                        "offset-free tracking removes its vertical offset only with a small r, e.g. 1e-5 "
-                        "(docs/hardware_table.md; default: the tuning's)")
+                   help="input-level weight r of the OCP instead of the tuning's 1e-3. For a GNN or MLP model an "
+                        f"input u of half range h = (u_max - u_min)/2 costs r ({_H:g} u / h)^2: r per mm^2 on "
+                        f"TrunkSim's +-{_H:g} mm inputs, and the same per fraction of the range on any plant, in mm "
+                        "or in N "
+                        "(gnnmpc_lite.control.tracking.trunk_ocp); a Koopman or SSM model's OCP takes r per input "
+                        "unit squared as it is. The trunk's height barely responds to the inputs at a fixed "
+                        "horizontal position, so offset-free tracking removes its vertical offset only with a small "
+                        "r, e.g. 1e-5 (docs/hardware_table.md; default: the tuning's)")
     p.add_argument("--force", action="store_true", help=FORCE_HELP)
     p.set_defaults(func=cmd_track)
 
@@ -251,7 +261,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="model file to write, and its .history.csv beside it")
     p.add_argument("--epochs", type=int, default=100, help="maximum epochs (early stopping after 15 without gain)")
     p.add_argument("--batch-size", type=int, default=256, help="one-step samples per minibatch")
-    p.add_argument("--lr", type=float, default=1e-3, help="initial Adam step size")
+    p.add_argument("--lr", type=float, default=1e-3,
+                   help=f"initial Adam step size; multiplied by {_TC.lr_factor:g} after every {_TC.patience} epochs "
+                        "without a new best validation loss (counted from the start, the best or the last reduction), "
+                        f"down to {_TC.min_lr:g} (gnnmpc_lite.train.loop.TrainConfig)")
     p.add_argument("--seed", type=int, default=0, help="seed of the initial weights and the minibatches")
     p.add_argument("--rollout-steps", type=int, default=1,
                    help="H > 1 adds the H-step rollout loss (backpropagation through the rollout); 1 = one-step only")
@@ -266,7 +279,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "(default: fresh weights from --seed)")
     p.add_argument("--time-budget", type=float, default=None,
                    help="seconds of training: stop before an epoch that would end past it, keeping the best "
-                        "validation epoch (default: no limit)")
+                        "validation epoch. How many epochs fit depends on this machine's speed and load, so the "
+                        "model written does too; --epochs alone gives the same model on every machine (default: no "
+                        "limit)")
     p.add_argument("--eval", type=Path, default=None,
                    help="held-out dataset for the report's open-loop RMSE (default: the validation trajectories, "
                         "the last tenth of --data)")

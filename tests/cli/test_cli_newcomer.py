@@ -318,3 +318,43 @@ def test_track_states_the_settle_phase_and_the_dgemm_rate(tmp_path, capsys):
     rate = re.search(r"single-thread dgemm ([0-9.]+) GFLOP/s", cap.err)
     assert rate and float(rate.group(1)) > 0
     assert re.search(r"SQP-RTI step: median [0-9.]+ ms", cap.err)
+
+
+def test_input_weight_help_states_the_cost_trunk_ocp_builds(capsys):
+    """--input-weight's help: an input u of half range h costs r (8 u / h)^2; checked on a plant in N with another
+    range than TrunkSim's."""
+    from types import SimpleNamespace
+
+    from gnnmpc_lite.control.references import circle
+    from gnnmpc_lite.control.tracking import trunk_ocp
+
+    text = " ".join(_option_blocks(_help(capsys, "track"))["--input-weight"].split())
+    assert "r (8 u / h)^2" in text and "per mm^2" in text and "fraction of the range" in text
+    plant = SimpleNamespace(nu=2, u_min=np.array([-2.0, 0.0]), u_max=np.array([2.0, 40.0]))
+    ref = circle(0.01, 1.0, rest_pose=np.zeros((3, 6)), seconds=0.2, dt=0.01)
+    R = trunk_ocp(plant, ref, r=1e-3).R
+    h = np.array([2.0, 20.0])
+    assert R.shape == (20, 2, 2)  # per stage
+    np.testing.assert_allclose(R, np.broadcast_to(np.diag(1e-3 * (8.0 / h) ** 2), R.shape), rtol=1e-12)
+
+
+def test_lr_help_states_the_schedule_train_runs(capsys):
+    """--lr's help: multiplied by 0.5 after every 5 epochs without a new best validation loss, down to 1e-6; the
+    optimiser loop on a validation loss that never improves after epoch 1 does exactly that."""
+    from gnnmpc_lite.train.loop import TrainConfig, train_loop
+
+    text = " ".join(_option_blocks(_help(capsys, "train"))["--lr"].split())
+    assert "multiplied by 0.5 after every 5 epochs without a new best validation loss" in text and "1e-06" in text
+    params = [np.zeros(3)]
+    hist = train_loop(params, lambda b: (0.0, [np.zeros(3)]), lambda: 1.0, 4, TrainConfig(epochs=40, lr=1e-3),
+                      np.random.default_rng(0), log=None)
+    want = [1e-3] * 5 + [5e-4] * 5 + [2.5e-4] * 5  # reduced after epochs 5 and 10; stopped after 15 without gain
+    assert hist.lr == pytest.approx(want, rel=1e-12)
+    floor = train_loop(params, lambda b: (0.0, [np.zeros(3)]), lambda: 1.0, 4,
+                       TrainConfig(epochs=40, lr=4e-6, stop_patience=40), np.random.default_rng(0), log=None)
+    assert min(floor.lr) == 1e-6  # never below min_lr
+
+
+def test_time_budget_help_says_the_model_depends_on_the_machine(capsys):
+    text = " ".join(_option_blocks(_help(capsys, "train"))["--time-budget"].split())
+    assert "speed and load" in text and "--epochs" in text
