@@ -1,4 +1,4 @@
-"""Command line: ``gnnmpc-lite track | bench | collect | train | evaluate | report | docs``.
+"""Command line: ``gnnmpc-lite track | bench | collect | train | evaluate | report | plant | docs``.
 
 This module holds the control commands (``track``, ``bench``, ``docs``), the parser and ``main``; the data and
 model commands are in :mod:`gnnmpc_lite.cli.workflow`, the shared arguments in :mod:`gnnmpc_lite.cli.args`.
@@ -20,6 +20,7 @@ from pathlib import Path
 
 from . import notebooks as notebook_docs
 from .args import FORCE_PLANT_HELP, NODES_HELP, plant_from_args
+from .plant import cmd_plant
 from .track import STEP_CHOICES, cmd_track, track_main
 from .workflow import OUT_MODEL, OUT_TRAIN, TRAIN_SEED, cmd_collect, cmd_evaluate, cmd_report, cmd_train
 from ..data import DATA_DIR as DATA
@@ -160,6 +161,11 @@ DESCRIPTIONS = {
               "data/ (nothing is written there without --force). --stamp-plant P records the plant a model of any "
               "kind was trained on (its fingerprint, gnnmpc_lite.sim.fingerprint), which track, evaluate and report "
               "check.",
+    "plant": "What a plant is (its nodes, inputs, input bounds, period and fingerprint, which `train` records in a "
+             "model and `track`, `evaluate` and `report` check) and how far its end effector reaches with its input "
+             "bounds: every segment's input pair held at the limit in --directions directions until the trunk is "
+             "still (gnnmpc_lite.sim.workspace.measure_reach). Choose the bounds so the reach covers the references "
+             "you will track (docs/guide/bring_a_plant.md); --limit measures other bounds without editing the file.",
     "docs": "Execute the notebooks (full runs unless --fast) and write them with their figures into docs/notebooks/ "
             "as markdown + PNGs, with a table of each one's run time (docs/notebooks/README.md).",
 }
@@ -327,6 +333,16 @@ def build_parser() -> argparse.ArgumentParser:
                         "replace a --plot file that matplotlib did not write (default: printed only, nothing written "
                         "into data/)")
     p.set_defaults(func=cmd_report)
+
+    p = add("plant", "a plant's nodes, inputs, bounds and fingerprint, and its tip reach for its input bounds")
+    p.add_argument("--plant", type=Path, default=None, help=PLANT_HELP)
+    p.add_argument("--nodes", type=int, default=None, metavar="M", help=NODES_HELP)
+    p.add_argument("--directions", type=int, default=8, help="input directions on the limit circle for the reach")
+    p.add_argument("--limit", type=float, default=None, metavar="U",
+                   help="measure the reach with the bounds [-U, U] instead of the plant's own (default: the "
+                        "plant's bounds)")
+    p.add_argument("--no-reach", action="store_true", help="print the description only, without measuring the reach")
+    p.set_defaults(func=cmd_plant)
 
     p = add("docs", "render the notebooks with their figures into docs/notebooks/")
     notebook_docs.add_arguments(p)

@@ -132,7 +132,9 @@ def test_train_evaluate_and_report_on_the_hil_plant_close_it(monkeypatch, capsys
 
     monkeypatch.setattr(cli_args, "plant_from_args", spy)
     data, model = tmp_path / "d.npz", tmp_path / "m.npz"
-    assert main(["collect", "--out", str(data), "--n-traj", "2", "--seconds", "1.2", "--seed", "3"]) == 0
+    # collected on the hil plant itself: train refuses a --plant other than the data's
+    assert main(["collect", "--plant", "hil", "--out", str(data), "--n-traj", "2", "--seconds", "1.2",
+                 "--seed", "3"]) == 0
     runs = [["train", "--plant", "hil", "--data", str(data), "--epochs", "1", "--out", str(model)],
             ["evaluate", "--plant", "hil", "--model", str(DATA / "trunk_gnn.npz"), "--data", str(data)],
             ["report", str(DATA / "trunk_gnn.npz"), "--plant", "hil", "--data", str(data), "--no-store"]]

@@ -18,7 +18,7 @@ from gnnmpc_lite.cli import build_parser, main
 from gnnmpc_lite.data import DEFAULT_EVAL, DEFAULT_MODEL
 
 ROOT = Path(__file__).resolve().parents[2]
-COMMANDS = ("track", "bench", "collect", "train", "evaluate", "report", "docs")
+COMMANDS = ("track", "bench", "collect", "train", "evaluate", "report", "plant", "docs")
 
 
 def _help(capsys, *argv) -> str:
