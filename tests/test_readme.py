@@ -28,7 +28,9 @@ def test_the_readme_example_tracks_the_circle(capsys):
     exec(compile(short, str(README), "exec"), namespace)
     summary = namespace["summary"]
     printed = capsys.readouterr().out
-    assert "mean_error_mm" in printed
+    # printed: one line of rounded figures with units (the summary's str), the dict itself for code
+    assert re.fullmatch(r"mean error [\d.]+ mm, max error [\d.]+ mm; step median [\d.]+ ms, p95 [\d.]+ ms, "
+                        r"max [\d.]+ ms; \d+ QP failures?\n", printed), printed
     # the shipped model on the trunk: no QP failure and within the tracking target (3 mm; 20 s give 0.54 mm)
     assert summary["qp_failures"] == 0, summary
     assert np.isfinite(summary["mean_error_mm"]) and summary["mean_error_mm"] < 3.0, summary

@@ -85,8 +85,8 @@ def track_main(args) -> dict:
             raise ValueError(f"`--radius-frac` {frac} needs a plant whose reach is known (a member of the local trunk "
                              "family, e.g. --plant data/plants/local_trunk_100.json); for this plant give --radius-mm")
         model_path = Path(args.model) if args.model is not None else default_model(plant)
-        check_model_plant(args, model_path)  # trained on this plant (or forced, loudly)
         model = load_any(model_path, plant)  # any kind (registry); a family GNN moved onto the member's graph
+        check_model_plant(args, model_path)  # trained on this plant (or forced, loudly)
         if not same_period(model.dt, plant.dt):
             raise ValueError(f"model {model_path} has dt={model.dt} s but the plant steps dt={plant.dt} s")
         if radius_mm is None:

@@ -85,8 +85,11 @@ def test_collect_evaluate_and_report_take_a_member_of_any_size(tmp_path, capsys)
     assert main(["evaluate", "--data", str(data), "--plant", str(PLANTS / "local_trunk_100.json")]) == 2
     assert "has M=40 nodes but the plant has M=100" in capsys.readouterr().err
     family = str(PLANTS.parent / "local_trunk_gnn.npz")
-    assert main(["report", family, "--data", str(data), "--max-states", "5", *plant]) == 2  # not stored moved
-    assert "pass --no-store" in capsys.readouterr().err
+    stored = Path(family).read_bytes()
+    assert main(["report", family, "--data", str(data), "--max-states", "5", *plant]) == 0  # the moved model's
+    out = capsys.readouterr().out
+    assert "not stored: the report is of the model moved onto the 40-node member" in out
+    assert Path(family).read_bytes() == stored  # printed only
     assert main(["report", family, "--data", str(data), "--max-states", "5", "--no-store", *plant]) == 0
     assert "spectral radius" in capsys.readouterr().out.lower()
 

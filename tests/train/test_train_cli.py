@@ -1,5 +1,7 @@
 """``gnnmpc-lite train``: the stability report is printed and stored; an unstable model is warned about on stderr."""
 
+import dataclasses
+
 import numpy as np
 
 import gnnmpc_lite.train.stability as stability
@@ -43,7 +45,9 @@ def test_train_warns_when_the_model_is_open_loop_unstable(tmp_path, capsys, monk
     err = capsys.readouterr().err
     assert "WARNING: the model is open-loop unstable: spectral radius at rest 1.0500" in err
     assert "9 eigenvalue(s)" in err and "try --rollout-steps 10" in err
-    assert load_report(model).to_json() == unstable.to_json()  # (NaN fields: compare the stored form)
+    stored = load_report(model)
+    assert "d.npz" in stored.data and stored.computed  # what and when it was computed on
+    assert dataclasses.replace(stored, data="", computed="").to_json() == unstable.to_json()  # (NaN: stored form)
 
 
 def test_eval_set_with_another_dt_is_refused(tmp_path, capsys):
