@@ -199,7 +199,9 @@ def main(argv=None) -> int:
     from gnnmpc_lite.baselines.grid import select
     from gnnmpc_lite.comparison import format_table, table_one
     from gnnmpc_lite.io import save_model
+    from gnnmpc_lite.sim.fingerprint import plant_fingerprint
 
+    hil_plant = plant_fingerprint("hil")  # every model records the plant it was trained on
     wanted = [w.strip().lower() for w in (args.only or "").split(",") if w.strip()]
     kinds = [(lab, k) for lab, k in KINDS if not wanted or any(w in lab.lower() for w in wanted)]
     paths, grids = {}, {}
@@ -212,10 +214,10 @@ def main(argv=None) -> int:
         with blas_threads(1):
             if kind == "gnn":
                 model, grids[label] = train_gnn(ds, args.epochs, args.quick, log)
-                save_model(path, model)
+                save_model(path, model, plant=hil_plant)
             else:
                 model = select(kind, ds, log=lambda s: log("  " + s), quick=args.quick)
-                save_baseline(path, model)
+                save_baseline(path, model, plant=hil_plant)
     table = table_one([paths[lab] for lab, _ in kinds], eval_path)
     log("Table I on the profile's held-out trajectories (open loop, 1 s, end effector)\n" + format_table(table))
     orth, opt = paths.get("SSM-orthogonal"), paths.get("SSM-optimal")

@@ -183,7 +183,10 @@ def train(args, log=print):
     m30 = member_model(model, max(sizes))
     off = sum(sizes[:-1])
     report = stability_report(m30, rest_states(max(sizes)), va.x[..., off:, :], va.u)
-    save_model(args.out, m30, report=report)
+    from gnnmpc_lite.sim.fingerprint import plant_fingerprint
+
+    family = plant_fingerprint(Path(__file__).resolve().parents[1] / "data" / "plants" / "local_trunk_30.json")
+    save_model(args.out, m30, report=report, plant=family)  # the generator with default params: every size matches
     log(f"saved {args.out}: best epoch {hist.best_epoch}, training {seconds:.0f} s")
     for line in report.lines():
         log("  " + line)

@@ -10,6 +10,7 @@ import json
 from pathlib import Path
 
 from ..io import BASELINE_FORMATS, MODEL_VERSION, load_arrays, save_arrays
+from ..reports import PlantStamp
 from . import koopman
 from . import mlp_model
 from . import ssm
@@ -24,13 +25,20 @@ def codec(kind: str):
             "ssm": (ssm.ssm_arrays, ssm.ssm_from_arrays)}[kind]
 
 
-def save_baseline(path, model) -> Path:
-    """Save a baseline model (its ``kind`` attribute: ``mlp``, ``koopman`` or ``ssm``) under its own format tag."""
+def save_baseline(path, model, plant=None) -> Path:
+    """Save a baseline model (its ``kind`` attribute: ``mlp``, ``koopman`` or ``ssm``) under its own format tag;
+    ``plant`` (a :class:`~gnnmpc_lite.reports.PlantStamp`) records the plant it was trained on
+    (:func:`gnnmpc_lite.io.load_plant_stamp`)."""
     kind = getattr(model, "kind", None)
     if kind not in BASELINE_FORMATS:
         raise TypeError(f"`model` must be an MLPDynamics, KoopmanModel or SSMModel, got {type(model).__name__}")
     to_arrays, _ = codec(kind)
-    return save_arrays(path, to_arrays(model), fmt=BASELINE_FORMATS[kind], version=MODEL_VERSION)
+    arrays = dict(to_arrays(model))
+    if plant is not None:
+        if not isinstance(plant, PlantStamp):
+            raise TypeError(f"`plant` must be a PlantStamp, got {type(plant).__name__}")
+        arrays["plant"] = plant.to_json()
+    return save_arrays(path, arrays, fmt=BASELINE_FORMATS[kind], version=MODEL_VERSION)
 
 
 def load_baseline(path, kind: str):

@@ -124,9 +124,11 @@ def main(argv=None) -> int:
     p.add_argument("--out", required=True, help="model file to write")
     p.add_argument("--quick", action="store_true", help="first grid point only (smoke test)")
     args = p.parse_args(argv)
-    model = select(args.kind, load_dataset(args.data), log=lambda s: print(s, file=sys.stderr, flush=True),
-                   quick=args.quick)
-    save_baseline(args.out, model)
+    from ..sim.fingerprint import dataset_plant
+
+    ds = load_dataset(args.data)
+    model = select(args.kind, ds, log=lambda s: print(s, file=sys.stderr, flush=True), quick=args.quick)
+    save_baseline(args.out, model, plant=dataset_plant(ds.meta))  # the plant the data records, if it does
     print(f"saved {args.out}: winner {model.meta['winner']}, validation RMSE {model.meta['val_rmse_mm']:.3f} mm")
     return 0
 

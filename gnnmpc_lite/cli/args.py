@@ -90,18 +90,10 @@ def plant_stamp(args):
 
 
 def data_plant_stamp(ds):
-    """The plant a dataset was collected on, as ``collect`` records it (``meta["plant_stamp"]``), or the built-in
-    trunk for a dataset whose ``meta["plant"]`` says ``TrunkSim()``; ``None`` when it is not known."""
-    from ..reports import PlantStamp
-    from ..sim.fingerprint import plant_fingerprint
+    """The plant a dataset was collected on (:func:`gnnmpc_lite.sim.fingerprint.dataset_plant`), or ``None``."""
+    from ..sim.fingerprint import dataset_plant
 
-    stamp = ds.meta.get("plant_stamp")
-    if isinstance(stamp, dict):
-        try:
-            return PlantStamp(**stamp)
-        except (TypeError, ValueError):
-            return None
-    return plant_fingerprint() if ds.meta.get("plant") == "TrunkSim()" else None
+    return dataset_plant(ds.meta)
 
 
 def check_model_plant(args, path, plant=None) -> None:

@@ -29,7 +29,7 @@ from pathlib import Path
 
 from ..reports import PlantStamp
 
-__all__ = ["FAMILY_GENERATORS", "canonical_plant", "plant_fingerprint"]
+__all__ = ["FAMILY_GENERATORS", "canonical_plant", "dataset_plant", "plant_fingerprint"]
 
 #: Generators whose member size is not part of the fingerprint.
 FAMILY_GENERATORS = ("local_trunk", "trunk_family")
@@ -137,3 +137,15 @@ def plant_fingerprint(plant=None) -> PlantStamp:
     canonical, family, name = canonical_plant(plant)
     text = json.dumps(_numbers_as_floats(canonical), sort_keys=True, separators=(",", ":"))
     return PlantStamp(fingerprint=_sha256(text.encode())[:16], plant=name, family=family)
+
+
+def dataset_plant(meta: dict) -> PlantStamp | None:
+    """The plant a dataset was collected on, from its ``meta``: the stamp ``gnnmpc-lite collect`` records
+    (``meta["plant_stamp"]``), else the built-in trunk for ``meta["plant"] == "TrunkSim()"``; ``None`` when unknown."""
+    stamp = meta.get("plant_stamp")
+    if isinstance(stamp, dict):
+        try:
+            return PlantStamp(**stamp)
+        except (TypeError, ValueError):
+            return None
+    return plant_fingerprint() if meta.get("plant") == "TrunkSim()" else None

@@ -147,3 +147,18 @@ def test_every_shipped_model_records_its_plant():
     for name, plant in expected.items():
         stamp = load_plant_stamp(ROOT / "data" / f"{name}.npz")
         assert stamp is not None and stamp.fingerprint == plant_fingerprint(plant).fingerprint, name
+
+
+def test_a_baseline_saved_with_its_plant_records_it_and_a_dataset_names_its_plant(tmp_path):
+    from gnnmpc_lite.baselines.files import load_baseline, save_baseline
+    from gnnmpc_lite.sim.fingerprint import dataset_plant
+
+    model = load_baseline(ROOT / "data" / "trunk_ssm_orth.npz", "ssm")
+    path = save_baseline(tmp_path / "s.npz", model, plant=plant_fingerprint("hil"))
+    assert load_plant_stamp(path) == plant_fingerprint("hil")
+    with pytest.raises(TypeError, match="PlantStamp"):
+        save_baseline(tmp_path / "t.npz", model, plant="hil")
+    stamp = plant_fingerprint(PLANTS / "asl_trunk.json")
+    assert dataset_plant({"plant_stamp": dataclasses.asdict(stamp)}) == stamp  # what collect records
+    assert dataset_plant({"plant": "TrunkSim()"}) == plant_fingerprint()  # a dataset from before the stamp
+    assert dataset_plant({"plant": "robot.json"}) is None and dataset_plant({"plant_stamp": {"x": 1}}) is None
