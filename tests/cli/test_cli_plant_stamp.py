@@ -76,3 +76,13 @@ def test_report_without_data_shows_the_stored_report_or_says_how_to_compute_one(
     assert "holds no stored stability report" in capsys.readouterr().err
     assert main(["report", str(DATA / "trunk_mlp.npz")]) == 2
     assert "only a GNN model file holds a stability report" in capsys.readouterr().err
+
+
+def test_report_with_another_plant_is_refused_before_any_work(capsys):
+    asl = DATA / "asl_trunk_gnn.npz"
+    assert main(["report", str(asl), "--plant", str(DATA / "plants" / "trunk.json")]) == 2
+    err = capsys.readouterr().err
+    assert "was trained on data/plants/asl_trunk.json" in err and "--force-plant" in err
+    assert main(["report", str(asl), "--plant", str(DATA / "plants" / "trunk.json"), "--force-plant"]) == 0
+    out, err = capsys.readouterr()
+    assert "WARNING" in err and "stored stability report" in out
