@@ -1,4 +1,4 @@
-"""Command line: ``gnnmpc-lite track | bench | collect | train | evaluate | report | docs``.
+"""Command line: ``gnnmpc-lite track | bench | collect | train | evaluate | report | plant | docs``.
 
 This module holds the control commands (``track``, ``bench``, ``docs``), the parser and ``main``; the data and
 model commands are in :mod:`gnnmpc_lite.cli.workflow`, the shared arguments in :mod:`gnnmpc_lite.cli.args`.
@@ -19,14 +19,17 @@ import sys
 from pathlib import Path
 
 from . import notebooks as notebook_docs
-from .args import NODES_HELP, plant_from_args
+from .args import FORCE_PLANT_HELP, NODES_HELP, plant_from_args
+from .plant import cmd_plant
 from .track import STEP_CHOICES, cmd_track, track_main
 from .workflow import OUT_MODEL, OUT_TRAIN, TRAIN_SEED, cmd_collect, cmd_evaluate, cmd_report, cmd_train
 from ..data import DATA_DIR as DATA
 from ..data import DEFAULT_EVAL, DEFAULT_MODEL  # noqa: F401 (tests read the defaults here)
 from .outputs import PLOT_FORMATS, check_output_path
 from ..control.member import RADIUS_FRACTION
+from ..control.tracking import TUNING_HALF_RANGE
 from ..hardware.robot import MocapError
+from ..train.loop import TrainConfig
 
 __all__ = ["PLOT_FORMATS", "benchmark_names", "build_parser", "check_output_path", "main",
            "plant_from_args", "track_main"]
@@ -53,8 +56,16 @@ def benchmark_names() -> dict:
                 doc = ast.get_docstring(ast.parse(f.read_text())) or ""
             except (OSError, SyntaxError, ValueError):
                 doc = ""
-            out[f.stem] = doc.strip().splitlines()[0] if doc.strip() else ""
+            out[f.stem] = _plain(doc.strip().splitlines()[0]) if doc.strip() else ""
     return out
+
+
+def _plain(text: str) -> str:
+    """A docstring line as plain text for the terminal: ``code`` and :role:`target` without their RST markup."""
+    import re
+
+    text = re.sub(r":[a-z]+:`~?([^`]+)`", r"\1", text)
+    return text.replace("``", "")
 
 
 def cmd_bench(args) -> int:
@@ -64,9 +75,15 @@ def cmd_bench(args) -> int:
                                 "`pip install -e .`)")
     if args.which is None:
         print("benchmarks (run one with `gnnmpc-lite bench NAME [--help | --quick | ...]`):")
-        width = max(map(len, names)) + 2
+        aliases = {}
+        for alias, target in BENCH_ALIASES.items():
+            aliases.setdefault(target, []).append(alias)
+        shown = {name: name + "".join(f" | {a}" for a in aliases.get(name, ())) for name in names}
+        width = max(map(len, shown.values())) + 2
         for name, doc in names.items():
-            print(f"  {name:<{width}}{doc}")
+            print(f"  {shown[name]:<{width}}{doc}")
+        if aliases:
+            print("  (NAME | ALIAS: either name runs it)")
         return 0
     which = BENCH_ALIASES.get(args.which, args.which)
     if which not in names:
@@ -138,11 +155,24 @@ DESCRIPTIONS = {
                 "shipped model beside the paper's figures, or one --model.",
     "report": "Stability report of a trained GNN model (gnnmpc_lite.train.stability): the spectral radius of its "
               "linearization at rest (zero input) and along the --data states, and its open-loop end-effector RMSE "
-              "over 0.5 s and 1 s windows of --data. Printed, and stored in the model file (atomically) unless "
-              "--no-store.",
+              "over 0.5 s and 1 s windows of --data. Without --data: the report stored in the model file (by `train` "
+              "or an earlier `report --data`), with the data and time it was computed on. With --data: computed, "
+              "printed, and stored in the model file (atomically) unless --no-store or the file is a shipped one in "
+              "data/ (nothing is written there without --force). --stamp-plant P records the plant a model of any "
+              "kind was trained on (its fingerprint, gnnmpc_lite.sim.fingerprint), which track, evaluate and report "
+              "check.",
+    "plant": "What a plant is (its nodes, inputs, input bounds, period and fingerprint, which `train` records in a "
+             "model and `track`, `evaluate` and `report` check) and how far its end effector reaches with its input "
+             "bounds: every segment's input pair held at the limit in --directions directions until the trunk is "
+             "still (gnnmpc_lite.sim.workspace.measure_reach). Choose the bounds so the reach covers the references "
+             "you will track (docs/guide/bring_a_plant.md); --limit measures other bounds without editing the file.",
     "docs": "Execute the notebooks (full runs unless --fast) and write them with their figures into docs/notebooks/ "
             "as markdown + PNGs, with a table of each one's run time (docs/notebooks/README.md).",
 }
+
+
+_TC = TrainConfig()  # the schedule --lr's help states
+_H = TUNING_HALF_RANGE  # the input range --input-weight's help states the weight for
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -195,12 +225,17 @@ def build_parser() -> argparse.ArgumentParser:
                         "(gnnmpc_lite.control.offset_free, gain TRUNK_OFFSET_FREE) (default: on for a GNN or MLP "
                         "model, off for Koopman and SSM, on a member of the local trunk family and with a step "
                         "that reuses its prediction (--step fast); gnnmpc_lite.registry.default_options)")
+    p.add_argument("--force-plant", action="store_true", help=FORCE_PLANT_HELP)
     p.add_argument("--input-weight", type=float, default=None, metavar="R",
-                   help="input-level weight r of the OCP, per squared fraction of the input range (per mm^2 on an "
-                        "input of half-range 8 mm, TrunkSim's), instead of TRUNK_TUNING's 3e-6; the trunk's "
-                        "height barely responds to the inputs at a fixed horizontal position, so offset-free "
-                        "tracking removes its vertical offset only with a small r; 1e-3 is PLAIN_TUNING's, the "
-                        "model comparisons' (docs/hardware_table.md; default: TRUNK_TUNING's)")
+                   help="input-level weight r of the OCP instead of TRUNK_TUNING's. For a GNN or MLP model an "
+                        f"input u of half range h = (u_max - u_min)/2 costs r ({_H:g} u / h)^2: r per mm^2 on "
+                        f"TrunkSim's +-{_H:g} mm inputs, and the same per fraction of the range on any plant, in mm "
+                        "or in N "
+                        "(gnnmpc_lite.control.tracking.trunk_ocp); a Koopman or SSM model's OCP takes r per input "
+                        "unit squared as it is. The trunk's height barely responds to the inputs at a fixed "
+                        "horizontal position, so offset-free tracking removes its vertical offset only with a small "
+                        "r; PLAIN_TUNING's 1e-3 is the model comparisons' (docs/hardware_table.md; default: "
+                        "TRUNK_TUNING's)")
     p.add_argument("--force", action="store_true", help=FORCE_HELP)
     p.set_defaults(func=cmd_track)
 
@@ -235,7 +270,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="model file to write, and its .history.csv beside it")
     p.add_argument("--epochs", type=int, default=100, help="maximum epochs (early stopping after 15 without gain)")
     p.add_argument("--batch-size", type=int, default=256, help="one-step samples per minibatch")
-    p.add_argument("--lr", type=float, default=1e-3, help="initial Adam step size")
+    p.add_argument("--lr", type=float, default=1e-3,
+                   help=f"initial Adam step size; multiplied by {_TC.lr_factor:g} after every {_TC.patience} epochs "
+                        "without a new best validation loss (counted from the start, the best or the last reduction), "
+                        f"down to {_TC.min_lr:g} (gnnmpc_lite.train.loop.TrainConfig)")
     p.add_argument("--seed", type=int, default=0, help="seed of the initial weights and the minibatches")
     p.add_argument("--rollout-steps", type=int, default=1,
                    help="H > 1 adds the H-step rollout loss (backpropagation through the rollout); 1 = one-step only")
@@ -250,7 +288,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "(default: fresh weights from --seed)")
     p.add_argument("--time-budget", type=float, default=None,
                    help="seconds of training: stop before an epoch that would end past it, keeping the best "
-                        "validation epoch (default: no limit)")
+                        "validation epoch. How many epochs fit depends on this machine's speed and load, so the "
+                        "model written does too; --epochs alone gives the same model on every machine (default: no "
+                        "limit)")
     p.add_argument("--eval", type=Path, default=None,
                    help="held-out dataset for the report's open-loop RMSE (default: the validation trajectories, "
                         "the last tenth of --data)")
@@ -266,13 +306,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--data", type=Path, default=DEFAULT_EVAL, help="held-out dataset (windows of 1 s)")
     p.add_argument("--plant", type=Path, default=None, help=PLANT_HELP)
     p.add_argument("--nodes", type=int, default=None, metavar="M", help=NODES_HELP)
+    p.add_argument("--force-plant", action="store_true", help=FORCE_PLANT_HELP)
     p.set_defaults(func=cmd_evaluate)
 
     p = add("report", "stability report and open-loop errors of a trained GNN model, stored in the model file")
     p.add_argument("model", type=Path, metavar="MODEL", help="GNN model file (.npz) (default: none, required)")
-    p.add_argument("--data", type=Path, required=True,
-                   help="held-out dataset for the radii along the data and the open-loop RMSE (default: none, "
-                        "required)")
+    p.add_argument("--data", type=Path, default=None,
+                   help="held-out dataset for the radii along the data and the open-loop RMSE, e.g. "
+                        "data/trunk_eval.npz for the built-in trunk (default: print the report stored in MODEL)")
     p.add_argument("--plant", type=Path, default=None,
                    help="plant description JSON whose rest_state() is linearized; a local-family GNN is moved onto a "
                         "member of another size, whose report is then printed, not stored (default: the rest pose "
@@ -285,10 +326,26 @@ def build_parser() -> argparse.ArgumentParser:
                    help="write the report's figure here (.png, .pdf, .svg, ...): the open-loop end-effector error "
                         "against the horizon over the --data windows, and the eigenvalues at rest against the unit "
                         "circle (default: no plot)")
+    p.add_argument("--stamp-plant", type=Path, default=None, metavar="P",
+                   help="record in MODEL (any kind) that it was trained on plant P: a plant description JSON, `hil`, "
+                        "or `builtin` for the built-in trunk; only this metadata entry changes, the predictions stay "
+                        "bit-identical (default: no stamp)")
+    p.add_argument("--force-plant", action="store_true", help=FORCE_PLANT_HELP)
     p.add_argument("--force", action="store_true",
-                   help="store the report in a shipped model file in the checkout's data/, and replace a --plot "
-                        "file that matplotlib did not write (default: refused)")
+                   help="store the report (or --stamp-plant) in a shipped model file in the checkout's data/, and "
+                        "replace a --plot file that matplotlib did not write (default: printed only, nothing written "
+                        "into data/)")
     p.set_defaults(func=cmd_report)
+
+    p = add("plant", "a plant's nodes, inputs, bounds and fingerprint, and its tip reach for its input bounds")
+    p.add_argument("--plant", type=Path, default=None, help=PLANT_HELP)
+    p.add_argument("--nodes", type=int, default=None, metavar="M", help=NODES_HELP)
+    p.add_argument("--directions", type=int, default=8, help="input directions on the limit circle for the reach")
+    p.add_argument("--limit", type=float, default=None, metavar="U",
+                   help="measure the reach with the bounds [-U, U] instead of the plant's own (default: the "
+                        "plant's bounds)")
+    p.add_argument("--no-reach", action="store_true", help="print the description only, without measuring the reach")
+    p.set_defaults(func=cmd_plant)
 
     p = add("docs", "render the notebooks with their figures into docs/notebooks/")
     notebook_docs.add_arguments(p)

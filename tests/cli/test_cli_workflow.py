@@ -1,6 +1,9 @@
 """CLI workflow of a new robot: collect --free-decay, train --init / --stability-weight / --time-budget, report
 (stored in the model file), and evaluate's paper column only for the trunk."""
 
+import re
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -8,6 +11,8 @@ from gnnmpc_lite.cli import main
 from gnnmpc_lite.data import DEFAULT_EVAL, DEFAULT_MODEL, load_dataset
 from gnnmpc_lite.io import load_model, load_report
 from gnnmpc_lite.train.stability import rest_from_data, stability_report
+
+ROOT = Path(__file__).resolve().parents[2]
 
 pytest.importorskip("mujoco", reason="the trunk simulator needs the `sim` extra (mujoco)")
 
@@ -34,7 +39,15 @@ def test_train_init_continues_report_stores_and_evaluate_shows_paper_only_for_th
     data, first, second = tmp_path / "d.npz", tmp_path / "a.npz", tmp_path / "b.npz"
     assert main(["collect", "--out", str(data), "--n-traj", "2", "--seconds", "1", "--seed", "3"]) == 0
     assert main(["train", "--data", str(data), "--out", str(first), "--epochs", "2"]) == 0
-    capsys.readouterr()
+    from gnnmpc_lite.io import load_plant_stamp
+    from gnnmpc_lite.sim.fingerprint import plant_fingerprint
+
+    assert load_dataset(data).meta["plant_stamp"]["fingerprint"] == plant_fingerprint().fingerprint
+    assert load_plant_stamp(first) == plant_fingerprint()  # collect recorded the plant, train copied it
+    assert "trained on the built-in trunk" in capsys.readouterr().out
+    asl = ["--plant", str(ROOT / "data" / "plants" / "asl_trunk.json")]  # data of one plant labelled as another
+    assert main(["train", "--data", str(data), "--out", str(tmp_path / "c.npz"), "--epochs", "1", *asl]) == 2
+    assert "was collected on the built-in trunk" in capsys.readouterr().err
     # --init: the continued run starts from the first model (same normalisation, its loss as the start)
     assert main(["train", "--data", str(data), "--out", str(second), "--epochs", "1", "--init", str(first),
                  "--lr", "1e-12", "--stability-weight", "10", "--time-budget", "600"]) == 0
@@ -54,8 +67,21 @@ def test_train_init_continues_report_stores_and_evaluate_shows_paper_only_for_th
     ref = stability_report(b, rest_from_data(ds.x), ds.x, ds.u, max_states=20)
     assert stored.rho_rest == pytest.approx(ref.rho_rest, rel=1e-12)
     assert stored.rmse_mean_mm == pytest.approx(ref.rmse_mean_mm, rel=1e-12) and "stored in" in out
-    assert main(["report", str(DEFAULT_MODEL), "--data", str(DEFAULT_EVAL)]) == 2  # shipped: refused
-    assert "--no-store" in capsys.readouterr().err
+    assert stored.data == f"{data.name} ({ds.n_traj} trajectories; rest from the data's initial states)"
+    assert re.fullmatch(r"\d{4}-\d\d-\d\dT\d\d:\d\d:\d\d\+00:00", stored.computed)
+    # report MODEL alone: the stored report, with what and when it was computed on
+    assert main(["report", str(second)]) == 0
+    out, err = capsys.readouterr()
+    assert f"computed on {stored.data} at {stored.computed}" in out
+    assert all(line in (err if line.startswith("WARNING") else out) for line in stored.lines())
+    # a shipped model: evaluated on a shipped dataset, printed, and nothing written into data/
+    before = {p.name: (p.stat().st_mtime_ns, p.read_bytes()) for p in DEFAULT_MODEL.parent.glob("*.npz")}
+    folder = DEFAULT_MODEL.parent.stat().st_mtime_ns
+    assert main(["report", str(DEFAULT_MODEL), "--data", str(DEFAULT_EVAL), "--max-states", "5"]) == 0
+    out = capsys.readouterr().out
+    assert "not stored" in out and "spectral radius at rest" in out
+    assert {p.name: (p.stat().st_mtime_ns, p.read_bytes()) for p in DEFAULT_MODEL.parent.glob("*.npz")} == before
+    assert DEFAULT_MODEL.parent.stat().st_mtime_ns == folder  # not even a probe file created and removed
     # report --plot: the figure is written (a bad suffix refused before any work); its error curve is Table I's
     # RMSE per window when averaged over the steps
     pytest.importorskip("matplotlib")
