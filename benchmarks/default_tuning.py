@@ -10,7 +10,8 @@ circle and figure-eight at 10 s per lap):
 * a 28 mm circle at 7 s per lap and a 32 mm figure-eight at 13 s per lap, on the reachable surface;
 * the same circle with 0.5 mm / 10 mm/s measurement noise (seed 7), with one step of actuation delay, and driven
   through the simulated Dynamixel servos and their bus (``hardware.hil.hil_trunk``: first-order servo lag
-  ``tau = 20 ms``, encoder ticks, 1 ms bus latency), the actuator a hardware user's controller meets.
+  ``tau = 20 ms``, encoder ticks, 1 ms bus latency), the actuator a hardware user's controller meets, and through
+  servos twice as slow (``tau = 40 ms``): the margin a setting must keep against an actuator slower than assumed.
 
 The grid: the input-level weight ``r`` (per squared 8 mm of input, :data:`TRUNK_TUNING`), the rate weight, the
 velocity and terminal weights, and the offset-free gain ``L`` (``None``: offset-free off), for each ``--model``. ``--seconds`` sets the tracking time
@@ -43,10 +44,11 @@ TUNING_SET = [
     ("figure8 32 mm / 13 s", "figure8", 32.0, 13.0, {}),
     ("circle 28 mm / 7 s + noise", "circle", 28.0, 7.0, {"noise_std": (0.5e-3, 10e-3), "seed": 7}),
     ("circle 28 mm / 7 s + delay", "circle", 28.0, 7.0, {"delay_steps": 1}),
-    ("circle 28 mm / 7 s, servos", "circle", 28.0, 7.0, {"servos": True}),
+    ("circle 28 mm / 7 s, servos", "circle", 28.0, 7.0, {"servos": 0.02}),
+    ("circle 28 mm / 7 s, slow servos", "circle", 28.0, 7.0, {"servos": 0.04}),
 ]
-#: The servo bridge of the last tuning run (``hardware.hil.hil_trunk``).
-SERVOS = dict(tau=0.02, baudrate=1_000_000, latency=0.001, settle_time=0.1)
+#: The servo bridge of the servo runs (``hardware.hil.hil_trunk``; each run gives its own lag ``tau``, s).
+SERVOS = dict(baudrate=1_000_000, latency=0.001, settle_time=0.1)
 #: The robustness screen: largest error after the settle phase a setting may show on any tuning run (mm).
 SPIKE_MM = 3.0
 
@@ -59,13 +61,13 @@ def run(model, shape, radius_mm, period, plant_kw, seconds, gain, **tuning) -> d
     from gnnmpc_lite.sim.trunk import TrunkSim
 
     plant_kw = dict(plant_kw)
-    servos = plant_kw.pop("servos", False)
+    servos = plant_kw.pop("servos", None)
     plant = TrunkSim(**plant_kw)
     ref = make_reference(shape, radius_mm, period, seconds, plant.rest_state(), plant.dt)
-    if servos:
-        plant = SimInputPlant(*hil_trunk(plant, **SERVOS))
+    if servos is not None:
+        plant = SimInputPlant(*hil_trunk(plant, tau=servos, **SERVOS))
     options = EXACT if gain is None else EXACT.replace(offset_free=OffsetFree(gain=gain))
-    with plant if servos else nullcontext():  # the servos' torque goes off however the run ends
+    with plant if servos is not None else nullcontext():  # the servos' torque goes off however the run ends
         ctrl = trunk_controller(model, plant, ref, options=options, **tuning)
         res = run_tracking(plant, ctrl, ref, seconds, seed=plant_kw.get("seed"))
     s = res.summary()

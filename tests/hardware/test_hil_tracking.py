@@ -17,7 +17,8 @@ pytest.importorskip("mujoco", reason="MuJoCo is needed for the trunk simulator")
 from gnnmpc_lite.hardware.control_table import DEG_PER_TICK  # noqa: E402
 from gnnmpc_lite.hardware.hil import SimInputPlant, hil_trunk  # noqa: E402
 from gnnmpc_lite.control.references import circle  # noqa: E402
-from gnnmpc_lite.control.tracking import run_tracking, trunk_controller  # noqa: E402
+from gnnmpc_lite.control.options import EXACT  # noqa: E402
+from gnnmpc_lite.control.tracking import PLAIN_TUNING, run_tracking, trunk_controller  # noqa: E402
 
 SHIPPED = Path(__file__).resolve().parents[2] / "data" / "trunk_gnn.npz"
 needs_model = pytest.mark.skipif(not SHIPPED.is_file(), reason=f"shipped model {SHIPPED} is missing")
@@ -44,22 +45,29 @@ def _spy_goals(port):
     return goals
 
 
-def closed_loop_runs(hil_settings=HIL_SETTINGS):
-    """Direct and HIL runs of the same controller on the 40 mm, 10 s circle (``SECONDS`` after ``SETTLE``)."""
+#: The controller of the fidelity comparison: Algorithm 1 as written with the plain weights, whose error (about
+#: 0.5 mm, a vertical offset) is far above what the hardware chain adds.
+PLAIN = dict(options=EXACT, **PLAIN_TUNING)
+
+
+def closed_loop_runs(hil_settings=HIL_SETTINGS, controller=PLAIN):
+    """Direct and HIL runs of the same controller (``trunk_controller`` keywords; ``{}``: the default controller) on
+    the 40 mm, 10 s circle (``SECONDS`` after ``SETTLE``)."""
     from gnnmpc_lite.io import load_model
     from gnnmpc_lite.sim.trunk import TrunkSim
 
     model = load_model(SHIPPED)
     sim = TrunkSim()
     ref = circle(0.04, 10.0, rest_pose=sim.rest_state(), seconds=SECONDS, dt=sim.dt)
-    direct = run_tracking(sim, trunk_controller(model, sim, ref), ref, SECONDS, settle_seconds=SETTLE, plan_every=0)
+    direct = run_tracking(sim, trunk_controller(model, sim, ref, **controller), ref, SECONDS, settle_seconds=SETTLE,
+                          plan_every=0)
 
     robot, bridge = hil_trunk(TrunkSim(), **hil_settings)
     goals = _spy_goals(robot.bus.port)
     plant = SimInputPlant(robot, bridge)
     with plant:
-        hil = run_tracking(plant, trunk_controller(model, plant, ref), ref, SECONDS, settle_seconds=SETTLE,
-                           plan_every=0)
+        hil = run_tracking(plant, trunk_controller(model, plant, ref, **controller), ref, SECONDS,
+                           settle_seconds=SETTLE, plan_every=0)
     return dict(direct=direct, hil=hil, robot=robot, bridge=bridge, goals=goals, ref=ref)
 
 
@@ -79,6 +87,18 @@ def test_hil_tracks_the_circle_within_1p5x_of_the_direct_simulation(runs):
     # the acceptance criterion, no absolute slack (measured ratio 1.2 at these settings)
     assert h["mean_error_mm"] <= 1.5 * d["mean_error_mm"], (d, h)
     assert h["max_error_mm"] < 10.0, h
+
+
+@needs_model
+def test_the_default_controller_through_the_servos_beats_the_plain_one(runs):
+    """The default controller (offset-free, TRUNK_TUNING) is not fragile on the hardware chain's servo lag: through
+    the same servos it stays stable and tracks at most half the plain controller's error (measured 0.11 against
+    0.65 mm); a setting with a lighter rate weight or a twice faster estimate oscillates here
+    (benchmarks/default_tuning.py)."""
+    default = closed_loop_runs(controller={})["hil"].summary()
+    plain = runs["hil"].summary()
+    assert default["qp_failures"] == 0 and default["max_error_mm"] < 3.0, default
+    assert default["mean_error_mm"] <= 0.5 * plain["mean_error_mm"], (default, plain)
 
 
 @needs_model
