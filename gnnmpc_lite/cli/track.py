@@ -43,7 +43,7 @@ TRUNK_RADIUS_MM = 40.0
 
 def track_main(args) -> dict:
     """``gnnmpc-lite track``: closed-loop MPC with a model of any kind on the MuJoCo trunk (or ``--plant``, a member
-    of the local trunk family of any size with ``--nodes``); writes ``--plot/--csv/--json``.
+    of the local trunk family of any size with ``--nodes``, or a sheet); writes ``--plot/--csv/--json``.
 
     ``args`` has ``shape, period, seconds, model`` and optional ``radius_mm, radius_frac, step, plant, nodes, plot,
     csv, json``. Returns the :meth:`TrackingResult.summary` dict with the :meth:`TrackingResult.periods` against
@@ -53,7 +53,9 @@ def track_main(args) -> dict:
     from ..control.options import options_for
     from ..control.tracking import make_reference, run_tracking
     from ..registry import controller_for, default_model, load_any, offset_free_for
+    from ..control.sheet_reference import sheet_radius, sheet_reference
     from ..sim.local_family import is_member
+    from ..sim.sheet import is_sheet_member
     from ..timing import gflop_budget_ms
 
     force = getattr(args, "force", False)
@@ -80,7 +82,8 @@ def track_main(args) -> dict:
         raise FileNotFoundError(f"model file not found: {args.model} (train one with `gnnmpc-lite train`)")
     plant = plant_from_args(args)
     with closing_plant(plant):  # the hil plant's torque goes off however the run ends
-        member = is_member(plant)
+        sheet = is_sheet_member(plant)
+        member = is_member(plant) or sheet
         if frac is not None and not member and radius_mm is None:
             raise ValueError(f"`--radius-frac` {frac} needs a plant whose reach is known (a member of the local trunk "
                              "family, e.g. --plant data/plants/local_trunk_100.json); for this plant give --radius-mm")
@@ -90,9 +93,12 @@ def track_main(args) -> dict:
             raise ValueError(f"model {model_path} has dt={model.dt} s but the plant steps dt={plant.dt} s")
         if radius_mm is None:
             params = getattr(plant, "family_params", None)
-            radius_mm = (1e3 * member_radius(plant.n_node, RADIUS_FRACTION if frac is None else frac, params)
+            frac = RADIUS_FRACTION if frac is None else frac
+            radius_mm = (1e3 * sheet_radius(plant, frac) if sheet else 1e3 * member_radius(plant.n_node, frac, params)
                          if member else TRUNK_RADIUS_MM)
-        if member:
+        if sheet:
+            ref = sheet_reference(args.shape, plant, 1e-3 * radius_mm, args.period, seconds)
+        elif member:
             ref = member_reference(args.shape, plant, 1e-3 * radius_mm, args.period, seconds)
         else:
             ref = make_reference(args.shape, radius_mm, args.period, seconds, plant.rest_state(), plant.dt,

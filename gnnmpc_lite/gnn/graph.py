@@ -14,7 +14,7 @@ import numpy as np
 
 from .._checks import as_index_array
 
-__all__ = ["Graph", "chain"]
+__all__ = ["Graph", "chain", "grid"]
 
 
 #: Largest number of nodes (edge keys ``receiver * M + sender`` must fit in int64).
@@ -164,3 +164,48 @@ def chain(n_node: int) -> Graph:
     senders = np.stack([k, k + 1], axis=1).ravel()
     receivers = np.stack([k + 1, k], axis=1).ravel()
     return Graph(senders, receivers, int(n_node))
+
+
+def grid(nx: int, ny: int, order=None) -> Graph:
+    """An ``nx`` x ``ny`` grid: node ``(i, j)`` (column ``i``, row ``j``) linked both ways to its four neighbours
+    ``(i +- 1, j)`` and ``(i, j +- 1)``; ``d = 4`` once ``nx, ny >= 3``.
+
+    Parameters
+    ----------
+    nx, ny : int
+        Columns and rows, each ``>= 1``.
+    order : array_like of int, shape (nx ny,), optional
+        ``order[n]`` is the row-major cell ``j nx + i`` that becomes node ``n`` (default the identity:
+        node ``j nx + i``); a permutation of ``range(nx ny)``.
+
+    Returns
+    -------
+    Graph
+        ``2 ((nx - 1) ny + nx (ny - 1))`` edges: every horizontal link, then every vertical one, each as the
+        pair ``a -> b``, ``b -> a``.
+
+    Examples
+    --------
+    >>> g = grid(3, 3)
+    >>> g.n_edge, g.max_degree, int(g.in_degree[4])
+    (24, 4, 4)
+    """
+    for name, v in (("nx", nx), ("ny", ny)):
+        if isinstance(v, bool) or not isinstance(v, (int, np.integer)):
+            raise TypeError(f"`{name}` must be an int, got {type(v).__name__}")
+        if v < 1:
+            raise ValueError(f"`{name}` must be >= 1, got {v}")
+    nx, ny = int(nx), int(ny)
+    cell = np.arange(nx * ny).reshape(ny, nx)
+    a = np.concatenate([cell[:, :-1].ravel(), cell[:-1, :].ravel()])
+    b = np.concatenate([cell[:, 1:].ravel(), cell[1:, :].ravel()])
+    senders = np.stack([a, b], axis=1).ravel()
+    receivers = np.stack([b, a], axis=1).ravel()
+    if order is not None:
+        order = _indices(order, "order")
+        if order.shape != (nx * ny,) or not np.array_equal(np.sort(order), np.arange(nx * ny)):
+            raise ValueError(f"`order` must be a permutation of range({nx * ny}), got shape {order.shape}")
+        node = np.empty(nx * ny, dtype=np.int64)
+        node[order] = np.arange(nx * ny)  # cell -> node
+        senders, receivers = node[senders], node[receivers]
+    return Graph(senders, receivers, nx * ny)

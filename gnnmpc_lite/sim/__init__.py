@@ -1,7 +1,7 @@
 """Simulated plants and input signals.
 
 ``MujocoPlant`` (any MJCF as a plant), ``TrunkSim`` (the trunk, a configured ``MujocoPlant``), the ASL trunk
-the trunk family and the local trunk family are loaded lazily on first attribute access, so ``import gnnmpc_lite.sim`` and the
+the trunk family, the local trunk family and the sheet are loaded lazily on first attribute access, so ``import gnnmpc_lite.sim`` and the
 excitation signals work without ``mujoco`` installed.
 """
 
@@ -11,12 +11,13 @@ from .mjcf import TrunkParams, trunk_mjcf, trunk_spec
 __all__ = [
     "MujocoPlant", "PlantState", "TrunkParams", "TrunkSim", "TrunkState", "asl_trunk", "default_nodes",
     "family_params", "load_plant", "quasi_periodic", "random_walk", "trunk_family", "trunk_mjcf", "trunk_spec",
-    "LocalTrunkParams", "local_trunk",
+    "LocalTrunkParams", "SheetParams", "local_trunk", "sheet",
 ]
 
 _LAZY = {"TrunkSim": "trunk", "TrunkState": "trunk", "default_nodes": "trunk", "MujocoPlant": "plant",
          "PlantState": "plant", "load_plant": "description", "asl_trunk": "asl", "trunk_family": "serial_family",
-         "family_params": "serial_family", "LocalTrunkParams": "local_family", "local_trunk": "local_family"}
+         "family_params": "serial_family", "LocalTrunkParams": "local_family", "local_trunk": "local_family",
+         "SheetParams": "sheet", "sheet": "sheet"}
 
 
 def __getattr__(name):

@@ -5,8 +5,8 @@ A description (``"format": "gnnmpc-lite/plant"``; its schema, limits and checks 
 built. :func:`load_plant` then makes its model source (an MJCF file whose ``<include>`` files and assets resolve
 next to it, a ``.mjb`` binary, or the ``asl_trunk`` generator's MJCF) and the input map
 (``{"block": B, "repeat": r}`` is :math:`I_r \otimes B`), and returns a :class:`~gnnmpc_lite.sim.plant.MujocoPlant`,
-or for the ``trunk``, ``trunk_family`` and ``local_trunk`` generators their configured plants. Keyword arguments of
-:func:`load_plant` (``noise_std``, ``delay_steps``, ``seed``, ...) go to the plant's constructor. The schema's
+or for the ``trunk``, ``trunk_family``, ``local_trunk`` and ``sheet`` generators their configured plants. Keyword
+arguments of :func:`load_plant` (``noise_std``, ``delay_steps``, ``seed``, ...) go to the plant's constructor. The schema's
 names are re-exported here.
 """
 
@@ -114,11 +114,16 @@ def load_plant(path, *, n_node: int | None = None, **plant_kwargs):
     gen, args = model.get("generator"), dict(model.get("args", {}))
     if n_node is not None:
         args["n_node"] = _nodes(n_node, path, gen)
-    if gen in ("trunk", "trunk_family", "local_trunk"):
+    if gen in ("trunk", "trunk_family", "local_trunk", "sheet"):
         extra = set(desc) - TRUNK_KEYS - {"_dir"}
         if extra:
             raise ValueError(f"{str(path)!r}: generator {gen!r} sets its own {sorted(extra)}; allowed keys: "
                              f"{sorted(TRUNK_KEYS)}")
+        if gen == "sheet":
+            from .sheet import SheetParams, sheet
+
+            nx, ny = args.pop("nx"), args.pop("ny", None)
+            return sheet(nx, ny, SheetParams(**args), **plant_kwargs)
         if gen == "local_trunk":
             from .local_family import LocalTrunkParams, local_trunk
 

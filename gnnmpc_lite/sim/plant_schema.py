@@ -21,7 +21,9 @@ Format (``"format": "gnnmpc-lite/plant"``, ``"version": 1``); paths are relative
 * ``{"generator": "trunk_family", "args": {"n_node": M}}``: the family member :func:`~gnnmpc_lite.sim.serial_family.trunk_family`;
 * ``{"generator": "local_trunk", "args": {"n_node": M, LocalTrunkParams fields}}``: the local family's member
   :func:`~gnnmpc_lite.sim.local_family.local_trunk` (``trunk``, ``trunk_family`` and ``local_trunk``: at most
-  :data:`MAX_LINKS` discs).
+  :data:`MAX_LINKS` discs);
+* ``{"generator": "sheet", "args": {"nx": nx, "ny": ny, SheetParams fields}}``: the ``nx`` x ``ny`` sheet
+  :func:`~gnnmpc_lite.sim.sheet.sheet` (sides in ``[3, 32]``, ``ny`` default ``nx``).
 
 Other keys are refused by name, at the top level and inside ``"model"``. Every value is checked for its type
 and range here, before any model is built, and an error names the field (``"input_map.repeat"``) without quoting
@@ -50,9 +52,10 @@ MAX_LINKS = 1000  # discs of a "trunk" or "trunk_family" generator
 MAX_LINKS_ASL = 480  # links of the "asl_trunk" generator (MJCF nesting limit)
 _KEYS = {"format", "version", "name", "model", "nodes", "input_map", "u_min", "u_max", "dt", "base", "n_node",
          "description"}
-#: The top-level keys a file with the "trunk", "trunk_family" or "local_trunk" generator may have (it sets the rest).
+#: The top-level keys a file with the "trunk", "trunk_family", "local_trunk" or "sheet" generator may have (it sets the
+#: rest).
 TRUNK_KEYS = {"format", "version", "name", "model", "n_node", "description"}
-_GENERATORS = ("asl_trunk", "trunk", "trunk_family", "local_trunk")
+_GENERATORS = ("asl_trunk", "trunk", "trunk_family", "local_trunk", "sheet")
 
 
 def _shown(value) -> str:
@@ -191,9 +194,8 @@ def _check_model(model, path) -> None:
         return
     gen, args = model["generator"], model.get("args", {})
     if not isinstance(gen, str) or gen not in _GENERATORS:
-        raise ValueError(f"{str(path)!r}: \"model.generator\" must be 'asl_trunk', 'trunk', 'trunk_family' or "
-                         f"'local_trunk', "
-                         f"got {_shown(gen)}")
+        raise ValueError(f"{str(path)!r}: \"model.generator\" must be 'asl_trunk', 'trunk', 'trunk_family', "
+                         f"'local_trunk' or 'sheet', got {_shown(gen)}")
     if not isinstance(args, dict):
         raise TypeError(f"{str(path)!r}: \"model.args\" must be an object, got {_shown(args)}")
     if gen == "asl_trunk":
@@ -214,6 +216,12 @@ def _check_model(model, path) -> None:
         from .local_family import LocalTrunkParams
 
         known = {"n_node"} | {f.name for f in fields(LocalTrunkParams)}
+    elif gen == "sheet":
+        from dataclasses import fields
+
+        from .sheet import SheetParams
+
+        known = {"nx", "ny"} | {f.name for f in fields(SheetParams)}
     else:
         known = {"n_node", "cache"}
     unknown = set(args) - known
@@ -227,6 +235,16 @@ def _check_model(model, path) -> None:
             raise ValueError(f"{str(path)!r}: \"model.args.{k}\" must be finite, got {v!r}")
         if isinstance(v, str) and len(v) > 24:  # names such as "implicitfast": a long string is not one
             raise ValueError(f"{str(path)!r}: \"model.args.{k}\" must be a short name, got {_shown(v)}")
+    if gen == "sheet":
+        from .sheet import MAX_SIDE, MIN_SIDE
+
+        if "nx" not in args:
+            raise ValueError(f"{str(path)!r}: \"model.args\" of 'sheet' must hold \"nx\" (and optionally \"ny\"), got "
+                             f"keys {_keys(args)}")
+        for k in ("nx", "ny"):
+            if k in args:
+                _int(args[k], f"model.args.{k}", path, MIN_SIDE, MAX_SIDE)
+        return
     if gen == "local_trunk":
         if "n_node" in args:
             _int(args["n_node"], "model.args.n_node", path, 1, MAX_LINKS)
