@@ -87,3 +87,31 @@ def test_an_index_beyond_int64_is_reported_as_given_not_wrapped(senders, receive
     """Issue 22: a Graph index of 2**63 was reported as -9223372036854775808 (wrapped by the int64 cast)."""
     with pytest.raises(ValueError, match=match):
         Graph(senders, receivers, n_node)
+
+
+@pytest.mark.parametrize("nx, ny", [(1, 1), (1, 4), (3, 3), (5, 2)])
+def test_grid_links_exactly_the_cells_one_step_apart_both_ways(nx, ny):
+    from gnnmpc_lite.gnn.graph import grid
+
+    g = grid(nx, ny)
+    cells = [(c % nx, c // nx) for c in range(nx * ny)]
+    want = {(a, b) for a in range(nx * ny) for b in range(nx * ny)
+            if abs(cells[a][0] - cells[b][0]) + abs(cells[a][1] - cells[b][1]) == 1}
+    assert set(zip(g.senders.tolist(), g.receivers.tolist())) == want and g.n_edge == len(want)
+    assert g.max_degree == max((sum(b == a for _, b in want) for a in range(nx * ny)), default=0)
+
+
+def test_grid_in_another_node_order_is_the_permuted_grid_and_bad_arguments_are_refused():
+    from gnnmpc_lite.gnn.graph import grid
+
+    order = np.random.default_rng(0).permutation(12)
+    g, plain = grid(4, 3, order), grid(4, 3)
+    node = np.argsort(order)  # cell -> node
+    assert {(int(s), int(r)) for s, r in zip(g.senders, g.receivers)} == \
+        {(int(node[s]), int(node[r])) for s, r in zip(plain.senders, plain.receivers)}
+    with pytest.raises(ValueError, match=r"`order` must be a permutation of range\(12\)"):
+        grid(4, 3, [0] * 12)
+    with pytest.raises(ValueError, match="`ny` must be >= 1, got 0"):
+        grid(3, 0)
+    with pytest.raises(TypeError, match="`nx` must be an int, got float"):
+        grid(3.0, 3)

@@ -54,8 +54,8 @@ def test_accelerations_follow_the_stated_law():
     pos, vel = bar + d.qpos.reshape(-1, 3), d.qvel.reshape(-1, 3)
     f = -p.foundation_damping * vel - p.foundation_stiffness * (pos - bar)
     for c, (i, j) in enumerate(cells):  # the missing links' tension, carried by the edge tethers
-        f[c, 0] -= p.link_stiffness * p.spacing * ((i == 0) - (i == nx - 1))
-        f[c, 1] -= p.link_stiffness * p.spacing * ((j == 0) - (j == ny - 1))
+        f[c, 0] -= p.link_stiffness * p.spacing * (int(i == 0) - int(i == nx - 1))
+        f[c, 1] -= p.link_stiffness * p.spacing * (int(j == 0) - int(j == ny - 1))
         for a, b in ((i + 1, j), (i - 1, j), (i, j + 1), (i, j - 1)):
             if 0 <= a < nx and 0 <= b < ny:
                 f[c] -= p.link_stiffness * (pos[c] - pos[b * nx + a])
@@ -203,3 +203,24 @@ def test_a_sheet_model_moves_onto_any_sheet_and_is_recognised():
     np.testing.assert_array_equal(big.node_attr, node_attributes(9, 6))
     wrong = model.on_graph(grid(4, 4), node_attributes(4, 4), rest_states(4, 4))  # the grid without the centre last
     assert family_dims(wrong) is None
+
+
+def test_a_sheet_models_linearization_matches_finite_differences_on_the_grid():
+    """Degree-4 aggregation, attribute-gated inputs and rest offsets: A and B against central differences."""
+    from gnnmpc_lite import GNNConfig, GNNDynamics
+
+    nx, ny, rng = 4, 3, np.random.default_rng(4)
+    cfg = GNNConfig(psi_hidden=(16,), msg_dim=8, phi_hidden=(16, 16), attr_dim=4, rest_offset=True, attr_input=True)
+    model = GNNDynamics.init(grid(nx, ny, node_order(nx, ny)), 4, 0.01, cfg, seed=1,
+                             node_attr=node_attributes(nx, ny), node_rest=rest_states(nx, ny))
+    M = nx * ny
+    x = rest_states(nx, ny) + rng.normal(scale=0.05, size=(M, 6))
+    u = rng.normal(scale=0.5, size=4)
+    lin = model.linearize(x[None], u[None])
+    eps = 1e-6
+    f = lambda z: model.step(z.reshape(M, 6), u).ravel()  # noqa: E731
+    fd = np.stack([(f(x.ravel() + eps * e) - f(x.ravel() - eps * e)) / (2 * eps) for e in np.eye(6 * M)], axis=1)
+    np.testing.assert_allclose(lin.sparse_A(0).toarray(), fd, atol=1e-6)
+    fdu = np.stack([(model.step(x, u + eps * e) - model.step(x, u - eps * e)).ravel() / (2 * eps)
+                    for e in np.eye(4)], axis=1)
+    np.testing.assert_allclose(lin.B[0].reshape(6 * M, 4), fdu, atol=1e-6)
