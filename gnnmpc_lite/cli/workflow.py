@@ -186,11 +186,12 @@ def cmd_evaluate(args) -> int:
     from ..comparison import format_table, shipped_paths, table_one
     from ..registry import default_model, load_any
     from ..sim.local_family import is_member
+    from ..sim.sheet import is_sheet_member
 
     if args.model is not None and not Path(args.model).is_file():
         raise FileNotFoundError(f"--model: no such file: {args.model}")
     plant = None if args.plant is None else plant_for_structure(args)
-    if args.model is None and plant is not None and is_member(plant):  # the family model on the member
+    if args.model is None and plant is not None and (is_member(plant) or is_sheet_member(plant)):  # its family model
         paths = [default_model(plant)]
     elif args.model is None:  # Table I: every shipped model, with the paper's figures
         paths = shipped_paths(DATA)

@@ -31,7 +31,7 @@ def test_track_on_the_shipped_32x32_sheet(tmp_path, capsys):  # 250 steps at M =
 def test_collect_and_train_take_a_sheet_plant_file(tmp_path, capsys):
     data, model = tmp_path / "d.npz", tmp_path / "m.npz"
     plant = str(PLANTS / "sheet_5x5.json")
-    assert main(["collect", "--plant", plant, "--n-traj", "2", "--seconds", "0.3", "--out", str(data)]) == 0
+    assert main(["collect", "--plant", plant, "--n-traj", "2", "--seconds", "1.2", "--out", str(data)]) == 0
     assert main(["train", "--plant", plant, "--data", str(data), "--epochs", "1", "--out", str(model)]) == 0
     from gnnmpc_lite.io import load_model
     from gnnmpc_lite.sim.description import load_plant
@@ -40,6 +40,9 @@ def test_collect_and_train_take_a_sheet_plant_file(tmp_path, capsys):
     assert m.graph.n_node == 25 and m.nu == 4 and m.graph.max_degree == 4
     np.testing.assert_array_equal(m.graph.senders, p.graph.senders)  # the sheet's grid, not a chain
     capsys.readouterr()
+    assert main(["evaluate", "--plant", plant, "--data", str(data)]) == 0  # without --model: the sheet's model
+    row = next(line for line in capsys.readouterr().out.splitlines() if line.startswith("sheet_gnn.npz"))
+    assert row.split()[1] == "GNN" and int(row.split()[2]) == 2 and 0 < float(row.split()[3]) < 1.0  # mm
 
 
 @pytest.mark.parametrize("argv, match", [
