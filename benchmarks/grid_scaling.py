@@ -26,7 +26,7 @@ def problem(n: int, stationary: bool, horizon: int = 20, nu: int = 4, seed: int 
     from gnnmpc_lite.gnn.graph import grid
     from gnnmpc_lite.gnn.linear import LinearGraphDynamics
     from gnnmpc_lite.ocp import NodeConstraint, tracking_ocp
-    from gnnmpc_lite.sim.sheet import node_order
+    from gnnmpc_lite.sim.sheet_family import node_order
 
     g = grid(n, n, node_order(n, n))
     M, E, rng = g.n_node, g.n_edge, np.random.default_rng(seed)

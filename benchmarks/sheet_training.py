@@ -3,7 +3,7 @@
 Recipe: trajectories of the sheets ``--train-sides`` (default 4, 6 and 9: 16, 36 and 81 nodes) are collected with
 the same input sequences (mixed excitation), every trajectory starting from rest moved by ``--start-perturbation``
 per disc coordinate (so the out-of-plane motion, which no input drives, is in the data too); the sheets stack into
-one disjoint graph with their node attributes and rest states (:mod:`gnnmpc_lite.sim.sheet`), and the library's own
+one disjoint graph with their node attributes and rest states (:mod:`gnnmpc_lite.sim.sheet_family`), and the library's own
 ``fit`` trains on it (rollout loss, the paper's pooled loss weight, the rest-stability penalty). The stability
 report is computed on the largest training sheet, on which the model is saved (``sheet_model`` moves it to any
 sheet).
@@ -52,7 +52,7 @@ def collect_sheet(n: int, n_traj: int, steps: int, seed: int, work: Path, start_
 
     from gnnmpc_lite.data import collect
     from gnnmpc_lite.sim.excitation import excitation_signal
-    from gnnmpc_lite.sim.sheet import SheetParams, sheet
+    from gnnmpc_lite.sim.sheet_family import SheetParams, sheet
 
     plant = sheet(n, n, reset_perturbation=start_perturbation * np.sqrt(3 * n * n))  # sigma / sqrt(n_joint)
     sig = excitation_signal("mixed", plant.dt, plant.u_min, plant.u_max)
@@ -67,7 +67,7 @@ def collect_sheet(n: int, n_traj: int, steps: int, seed: int, work: Path, start_
 
 def spectral_radius_at_rest(model, n: int) -> float:
     """:math:`\\rho(A)` of the rest linearization of ``model`` on the ``n`` x ``n`` sheet (dense up to 6M = 600)."""
-    from gnnmpc_lite.sim.sheet import rest_states
+    from gnnmpc_lite.sim.sheet_family import rest_states
     from gnnmpc_lite.train.stability import sparse_spectral_radius
 
     lin = model.linearize(rest_states(n, n)[None], np.zeros((1, model.nu)))
@@ -93,7 +93,7 @@ def open_loop(model, plant, seed: int, steps: int = 100):
 
 def evaluate(model, sides, n_runs: int, log=print) -> list:
     """Held-out open-loop error against no motion, rest spectral radius and MuJoCo time per sheet size."""
-    from gnnmpc_lite.sim.sheet import sheet, sheet_model
+    from gnnmpc_lite.sim.sheet_family import sheet, sheet_model
 
     rows = []
     for n in sides:
@@ -114,7 +114,7 @@ def train(args, log=print):
     from gnnmpc_lite import GNNConfig, GNNDynamics, TrainConfig, fit, save_model
     from gnnmpc_lite.data import Dataset, one_step_samples
     from gnnmpc_lite.gnn.graph import grid
-    from gnnmpc_lite.sim.sheet import node_attributes, node_order, rest_states, sheet_model
+    from gnnmpc_lite.sim.sheet_family import node_attributes, node_order, rest_states, sheet_model
     from gnnmpc_lite.train.stability import stability_report
 
     work = Path(args.work)

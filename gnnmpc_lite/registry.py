@@ -21,7 +21,7 @@ from .control.tracking import trunk_controller
 from .data import DEFAULT_MODEL
 from .io import load_model, model_kind
 from .sim.local_family import FAMILY_MODEL, is_family_model, is_member, member_model
-from .sim.sheet import SHEET_MODEL, is_sheet_member, is_sheet_model, sheet_model
+from .sim.sheet_family import SHEET_MODEL, is_sheet_member, is_sheet_model, sheet_model
 
 __all__ = ["NODE_STATE_KINDS", "controller_for", "default_model", "load_any", "offset_free_for", "on_plant"]
 
@@ -46,7 +46,7 @@ def load_any(path, plant=None):
 def default_model(plant=None):
     """The shipped model for ``plant``: the family model ``data/local_trunk_gnn.npz`` for a member of the local
     trunk family (:func:`~gnnmpc_lite.sim.local_family.is_member`), ``data/sheet_gnn.npz`` for a sheet
-    (:func:`~gnnmpc_lite.sim.sheet.is_sheet_member`), else the trunk's ``data/trunk_gnn.npz``."""
+    (:func:`~gnnmpc_lite.sim.sheet_family.is_sheet_member`), else the trunk's ``data/trunk_gnn.npz``."""
     if plant is not None and is_sheet_member(plant):
         return SHEET_MODEL
     return FAMILY_MODEL if plant is not None and is_member(plant) else DEFAULT_MODEL
@@ -61,7 +61,7 @@ def _nodes(model) -> int:
 def on_plant(model, plant, name: str = "the model"):
     """``model`` on ``plant``'s graph: as it is when the node counts agree, else a family GNN moved onto the member
     (:func:`~gnnmpc_lite.sim.local_family.member_model`: the member's chain, node attributes and rest states, the
-    same weights); a sheet GNN always onto the sheet's grid (:func:`~gnnmpc_lite.sim.sheet.sheet_model`: its
+    same weights); a sheet GNN always onto the sheet's grid (:func:`~gnnmpc_lite.sim.sheet_family.sheet_model`: its
     attributes and rest states, which depend on both sides, not only on ``M``).
 
     Raises

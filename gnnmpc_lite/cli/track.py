@@ -55,7 +55,7 @@ def track_main(args) -> dict:
     from ..registry import controller_for, default_model, load_any, offset_free_for
     from ..control.sheet_reference import sheet_radius, sheet_reference
     from ..sim.local_family import is_member
-    from ..sim.sheet import is_sheet_member
+    from ..sim.sheet_family import is_sheet_member
     from ..timing import gflop_budget_ms
 
     force = getattr(args, "force", False)

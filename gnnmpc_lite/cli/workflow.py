@@ -186,7 +186,7 @@ def cmd_evaluate(args) -> int:
     from ..comparison import format_table, shipped_paths, table_one
     from ..registry import default_model, load_any
     from ..sim.local_family import is_member
-    from ..sim.sheet import is_sheet_member
+    from ..sim.sheet_family import is_sheet_member
 
     if args.model is not None and not Path(args.model).is_file():
         raise FileNotFoundError(f"--model: no such file: {args.model}")

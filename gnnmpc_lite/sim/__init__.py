@@ -1,8 +1,8 @@
 """Simulated plants and input signals.
 
 ``MujocoPlant`` (any MJCF as a plant), ``TrunkSim`` (the trunk, a configured ``MujocoPlant``), the ASL trunk
-the trunk family, the local trunk family and the sheet are loaded lazily on first attribute access, so ``import gnnmpc_lite.sim`` and the
-excitation signals work without ``mujoco`` installed.
+the trunk family, the local trunk family and the sheet are loaded lazily on first attribute access, so
+``import gnnmpc_lite.sim`` and the excitation signals work without ``mujoco`` installed.
 """
 
 from .excitation import quasi_periodic, random_walk
@@ -17,7 +17,7 @@ __all__ = [
 _LAZY = {"TrunkSim": "trunk", "TrunkState": "trunk", "default_nodes": "trunk", "MujocoPlant": "plant",
          "PlantState": "plant", "load_plant": "description", "asl_trunk": "asl", "trunk_family": "serial_family",
          "family_params": "serial_family", "LocalTrunkParams": "local_family", "local_trunk": "local_family",
-         "SheetParams": "sheet", "sheet": "sheet"}
+         "SheetParams": "sheet_family", "sheet": "sheet_family"}
 
 
 def __getattr__(name):

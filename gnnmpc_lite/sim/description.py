@@ -120,7 +120,7 @@ def load_plant(path, *, n_node: int | None = None, **plant_kwargs):
             raise ValueError(f"{str(path)!r}: generator {gen!r} sets its own {sorted(extra)}; allowed keys: "
                              f"{sorted(TRUNK_KEYS)}")
         if gen == "sheet":
-            from .sheet import SheetParams, sheet
+            from .sheet_family import SheetParams, sheet
 
             nx, ny = args.pop("nx"), args.pop("ny", None)
             return sheet(nx, ny, SheetParams(**args), **plant_kwargs)

@@ -23,7 +23,7 @@ Format (``"format": "gnnmpc-lite/plant"``, ``"version": 1``); paths are relative
   :func:`~gnnmpc_lite.sim.local_family.local_trunk` (``trunk``, ``trunk_family`` and ``local_trunk``: at most
   :data:`MAX_LINKS` discs);
 * ``{"generator": "sheet", "args": {"nx": nx, "ny": ny, SheetParams fields}}``: the ``nx`` x ``ny`` sheet
-  :func:`~gnnmpc_lite.sim.sheet.sheet` (sides in ``[3, 32]``, ``ny`` default ``nx``).
+  :func:`~gnnmpc_lite.sim.sheet_family.sheet` (sides in ``[3, 32]``, ``ny`` default ``nx``).
 
 Other keys are refused by name, at the top level and inside ``"model"``. Every value is checked for its type
 and range here, before any model is built, and an error names the field (``"input_map.repeat"``) without quoting
@@ -219,7 +219,7 @@ def _check_model(model, path) -> None:
     elif gen == "sheet":
         from dataclasses import fields
 
-        from .sheet import SheetParams
+        from .sheet_family import SheetParams
 
         known = {"nx", "ny"} | {f.name for f in fields(SheetParams)}
     else:
@@ -236,7 +236,7 @@ def _check_model(model, path) -> None:
         if isinstance(v, str) and len(v) > 24:  # names such as "implicitfast": a long string is not one
             raise ValueError(f"{str(path)!r}: \"model.args.{k}\" must be a short name, got {_shown(v)}")
     if gen == "sheet":
-        from .sheet import MAX_SIDE, MIN_SIDE
+        from .sheet_family import MAX_SIDE, MIN_SIDE
 
         if "nx" not in args:
             raise ValueError(f"{str(path)!r}: \"model.args\" of 'sheet' must hold \"nx\" (and optionally \"ny\"), got "

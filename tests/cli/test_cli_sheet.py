@@ -63,7 +63,7 @@ def test_shipped_sheet_model_transfers_to_a_20x20_sheet():
     linearization is stable; the registry picks the model and moves it onto the sheet's grid."""
     from gnnmpc_lite.registry import default_model, load_any
     from gnnmpc_lite.sim.excitation import quasi_periodic
-    from gnnmpc_lite.sim.sheet import SHEET_MODEL, rest_states, sheet
+    from gnnmpc_lite.sim.sheet_family import SHEET_MODEL, rest_states, sheet
     from gnnmpc_lite.train.stability import sparse_spectral_radius
 
     plant = sheet(20, 20)

@@ -11,7 +11,7 @@ from gnnmpc_lite.gnn.graph import grid
 from gnnmpc_lite.gnn.linear import LinearGraphDynamics
 from gnnmpc_lite.ocp import OCP, NodeConstraint
 from gnnmpc_lite.oracles import dense_condense
-from gnnmpc_lite.sim.sheet import node_order
+from gnnmpc_lite.sim.sheet_family import node_order
 
 from tests.condensing.test_condensing import assert_qp_close
 from tests.condensing.test_scaling import product_slope

@@ -10,7 +10,7 @@ import pytest
 
 from gnnmpc_lite.gnn.graph import grid
 from gnnmpc_lite.sim.description import load_plant
-from gnnmpc_lite.sim.sheet import (PULLS, SheetParams, actuated_cells, centre, family_dims, input_map,
+from gnnmpc_lite.sim.sheet_family import (PULLS, SheetParams, actuated_cells, centre, family_dims, input_map,
                                    is_sheet_member, node_attributes, node_order, rest_states, sheet, sheet_mjcf,
                                    sheet_model)
 
