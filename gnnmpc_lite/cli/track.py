@@ -52,8 +52,8 @@ def track_main(args) -> dict:
     from ..control.member import RADIUS_FRACTION, member_radius, member_reference
     from ..control.options import options_for
     from ..control.tracking import make_reference, run_tracking
-    from ..registry import controller_for, default_model, load_any, offset_free_for
     from ..control.sheet_reference import sheet_radius, sheet_reference
+    from ..registry import controller_for, default_model, load_any, offset_free_for
     from ..sim.local_family import is_member
     from ..sim.sheet_family import is_sheet_member
     from ..timing import gflop_budget_ms
@@ -86,7 +86,8 @@ def track_main(args) -> dict:
         member = is_member(plant) or sheet
         if frac is not None and not member and radius_mm is None:
             raise ValueError(f"`--radius-frac` {frac} needs a plant whose reach is known (a member of the local trunk "
-                             "family, e.g. --plant data/plants/local_trunk_100.json); for this plant give --radius-mm")
+                             "family, e.g. --plant data/plants/local_trunk_100.json, or a sheet); for this plant give "
+                             "--radius-mm")
         model_path = Path(args.model) if args.model is not None else default_model(plant)
         model = load_any(model_path, plant)  # any kind (registry); a family GNN moved onto the member's graph
         if not same_period(model.dt, plant.dt):
@@ -94,8 +95,12 @@ def track_main(args) -> dict:
         if radius_mm is None:
             params = getattr(plant, "family_params", None)
             frac = RADIUS_FRACTION if frac is None else frac
-            radius_mm = (1e3 * sheet_radius(plant, frac) if sheet else 1e3 * member_radius(plant.n_node, frac, params)
-                         if member else TRUNK_RADIUS_MM)
+            if sheet:
+                radius_mm = 1e3 * sheet_radius(plant, frac)
+            elif member:
+                radius_mm = 1e3 * member_radius(plant.n_node, frac, params)
+            else:
+                radius_mm = TRUNK_RADIUS_MM
         if sheet:
             ref = sheet_reference(args.shape, plant, 1e-3 * radius_mm, args.period, seconds)
         elif member:
