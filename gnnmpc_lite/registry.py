@@ -21,6 +21,7 @@ from .control.tracking import TRUNK_OFFSET_FREE, trunk_controller
 from .data import DEFAULT_MODEL
 from .io import load_model, model_kind
 from .sim.local_family import FAMILY_MODEL, is_family_model, is_member, member_model
+from .sim.sheet_family import SHEET_MODEL, is_sheet_member, is_sheet_model, sheet_model
 
 __all__ = ["NODE_STATE_KINDS", "PlantMismatchError", "check_plant", "controller_for", "default_model",
            "default_options", "load_any", "offset_free_for", "on_plant"]
@@ -78,7 +79,10 @@ def check_plant(path, plant, *, force: bool = False) -> str | None:
 
 def default_model(plant=None):
     """The shipped model for ``plant``: the family model ``data/local_trunk_gnn.npz`` for a member of the local
-    trunk family (:func:`~gnnmpc_lite.sim.local_family.is_member`), else the trunk's ``data/trunk_gnn.npz``."""
+    trunk family (:func:`~gnnmpc_lite.sim.local_family.is_member`), ``data/sheet_gnn.npz`` for a sheet
+    (:func:`~gnnmpc_lite.sim.sheet_family.is_sheet_member`), else the trunk's ``data/trunk_gnn.npz``."""
+    if plant is not None and is_sheet_member(plant):
+        return SHEET_MODEL
     return FAMILY_MODEL if plant is not None and is_member(plant) else DEFAULT_MODEL
 
 
@@ -91,7 +95,8 @@ def _nodes(model) -> int:
 def on_plant(model, plant, name: str = "the model"):
     """``model`` on ``plant``'s graph: as it is when the node counts agree, else a family GNN moved onto the member
     (:func:`~gnnmpc_lite.sim.local_family.member_model`: the member's chain, node attributes and rest states, the
-    same weights).
+    same weights); a sheet GNN always onto the sheet's grid (:func:`~gnnmpc_lite.sim.sheet_family.sheet_model`: its
+    attributes and rest states, which depend on both sides, not only on ``M``).
 
     Raises
     ------
@@ -101,6 +106,8 @@ def on_plant(model, plant, name: str = "the model"):
         is and what the plant has.
     """
     m, M = _nodes(model), int(plant.n_node)
+    if is_sheet_member(plant) and getattr(model, "kind", "gnn") == "gnn" and is_sheet_model(model):
+        return sheet_model(model, *plant.sheet_shape, plant.family_params)  # its grid, even when M agrees
     if m == M:
         return model
     kind = getattr(model, "kind", "gnn")
@@ -131,15 +138,17 @@ def offset_free_for(model) -> OffsetFree:
 def default_options(model, plant) -> RTIOptions:
     """The controller options ``controller_for`` and ``gnnmpc-lite track`` use when none are given:
     :func:`~gnnmpc_lite.control.options.options_for` (``EXACT``, or ``FAST`` for a GNN on many nodes), with
-    offset-free tracking (:func:`offset_free_for`) for a node-state model (GNN, MLP) on any plant but a member of
-    the local trunk family, whose tuning is stated without it (:mod:`gnnmpc_lite.control.member`). The delay
-    models (Koopman, SSM) keep it off: with it, Koopman's lifted condenser, which holds a constant prediction,
-    gives way to condensing every step through the lifted state (46 ms against 2 ms per step,
-    ``docs/results/baselines.md``)."""
-    from .control.options import options_for
+    offset-free tracking (:func:`offset_free_for`) for a node-state model (GNN, MLP) on the trunk and any plant that
+    is not a member of a family (the local trunk family, the sheet), whose member tuning is stated without it
+    (:mod:`gnnmpc_lite.control.member`). The estimate changes every step, so a step that reuses its prediction
+    (``FAST``) keeps it off. The delay models (Koopman, SSM) keep it off too: with it, Koopman's lifted condenser,
+    which holds a constant prediction, gives way to condensing every step through the lifted state (46 ms against
+    2 ms per step, ``docs/results/baselines.md``)."""
+    from .control.options import Reuse, options_for
 
     options = options_for(model)
-    if is_member(plant) or getattr(model, "kind", "gnn") not in NODE_STATE_KINDS:
+    if (is_member(plant) or is_sheet_member(plant) or getattr(model, "kind", "gnn") not in NODE_STATE_KINDS
+            or isinstance(options.prediction, Reuse)):
         return options
     return options.replace(offset_free=offset_free_for(model))
 
@@ -163,7 +172,7 @@ def controller_for(model, plant, reference, *, options: RTIOptions | None = None
     if options is None:
         options = default_options(model, plant)
     if getattr(model, "kind", "gnn") in NODE_STATE_KINDS:
-        if is_member(plant):
+        if is_member(plant) or is_sheet_member(plant):
             return member_controller(model, plant, reference, options, hooks=hooks, **tuning)
         return trunk_controller(model, plant, reference, options=options, hooks=hooks, **tuning)
     if hooks is not None:

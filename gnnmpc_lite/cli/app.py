@@ -223,8 +223,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--offset-free", action=argparse.BooleanOptionalAction, default=None,
                    help="offset-free tracking: a constant disturbance estimated from the prediction errors "
                         "(gnnmpc_lite.control.offset_free, gain TRUNK_OFFSET_FREE) (default: on for a GNN or MLP "
-                        "model, off for Koopman and SSM, on a member of the local trunk family and with a step "
-                        "that reuses its prediction (--step fast); gnnmpc_lite.registry.default_options)")
+                        "model, off for Koopman and SSM, on a member of a family (local trunk, sheet) and with a "
+                        "step that reuses its prediction (--step fast); gnnmpc_lite.registry.default_options)")
     p.add_argument("--force-plant", action="store_true", help=FORCE_PLANT_HELP)
     p.add_argument("--input-weight", type=float, default=None, metavar="R",
                    help="input-level weight r of the OCP instead of TRUNK_TUNING's. For a GNN or MLP model an "

@@ -43,7 +43,7 @@ TRUNK_RADIUS_MM = 40.0
 
 def track_main(args) -> dict:
     """``gnnmpc-lite track``: closed-loop MPC with a model of any kind on the MuJoCo trunk (or ``--plant``, a member
-    of the local trunk family of any size with ``--nodes``); writes ``--plot/--csv/--json``.
+    of the local trunk family of any size with ``--nodes``, or a sheet); writes ``--plot/--csv/--json``.
 
     ``args`` has ``shape, period, seconds, model`` and optional ``radius_mm, radius_frac, step, plant, nodes, plot,
     csv, json``. Returns the :meth:`TrackingResult.summary` dict with the :meth:`TrackingResult.periods` against
@@ -52,8 +52,10 @@ def track_main(args) -> dict:
     from ..control.member import RADIUS_FRACTION, member_radius, member_reference
     from ..control.options import Reuse, options_for
     from ..control.tracking import make_reference, run_tracking
+    from ..control.sheet_reference import sheet_radius, sheet_reference
     from ..registry import controller_for, default_model, default_options, load_any, offset_free_for
     from ..sim.local_family import is_member
+    from ..sim.sheet_family import is_sheet_member
     from ..timing import gflop_budget_ms
 
     force = getattr(args, "force", False)
@@ -80,10 +82,12 @@ def track_main(args) -> dict:
         raise FileNotFoundError(f"model file not found: {args.model} (train one with `gnnmpc-lite train`)")
     plant = plant_from_args(args)
     with closing_plant(plant):  # the hil plant's torque goes off however the run ends
-        member = is_member(plant)
+        sheet = is_sheet_member(plant)
+        member = is_member(plant) or sheet
         if frac is not None and not member and radius_mm is None:
             raise ValueError(f"`--radius-frac` {frac} needs a plant whose reach is known (a member of the local trunk "
-                             "family, e.g. --plant data/plants/local_trunk_100.json); for this plant give --radius-mm")
+                             "family, e.g. --plant data/plants/local_trunk_100.json, or a sheet); for this plant give "
+                             "--radius-mm")
         model_path = Path(args.model) if args.model is not None else default_model(plant)
         model = load_any(model_path, plant)  # any kind (registry); a family GNN moved onto the member's graph
         check_model_plant(args, model_path)  # trained on this plant (or forced, loudly)
@@ -91,9 +95,16 @@ def track_main(args) -> dict:
             raise ValueError(f"model {model_path} has dt={model.dt} s but the plant steps dt={plant.dt} s")
         if radius_mm is None:
             params = getattr(plant, "family_params", None)
-            radius_mm = (1e3 * member_radius(plant.n_node, RADIUS_FRACTION if frac is None else frac, params)
-                         if member else TRUNK_RADIUS_MM)
-        if member:
+            frac = RADIUS_FRACTION if frac is None else frac
+            if sheet:
+                radius_mm = 1e3 * sheet_radius(plant, frac)
+            elif member:
+                radius_mm = 1e3 * member_radius(plant.n_node, frac, params)
+            else:
+                radius_mm = TRUNK_RADIUS_MM
+        if sheet:
+            ref = sheet_reference(args.shape, plant, 1e-3 * radius_mm, args.period, seconds)
+        elif member:
             ref = member_reference(args.shape, plant, 1e-3 * radius_mm, args.period, seconds)
         else:
             ref = make_reference(args.shape, radius_mm, args.period, seconds, plant.rest_state(), plant.dt,
