@@ -30,6 +30,8 @@ import numpy as np
 
 from gnnmpc_lite.timing import dgemm_gflops
 
+from gnnmpc_lite.control.options import EXACT
+from gnnmpc_lite.control.tracking import PLAIN_TUNING
 from gnnmpc_lite.registry import controller_for
 from gnnmpc_lite.comparison import SHIPPED_MODELS, format_table, table_one
 from gnnmpc_lite.cli.app import HelpFormatter
@@ -41,9 +43,15 @@ from gnnmpc_lite.timing import blas_threads
 ROOT = Path(__file__).resolve().parents[1]
 
 #: Cost weights tried on the circle for every model: ``q_pos`` at the default rate, then ``rate`` at the default
-#: ``q_pos`` (a coordinate search through TRUNK_TUNING's q_pos 1e4, rate 0.3; 5 closed-loop runs each).
+#: ``q_pos`` (a coordinate search through PLAIN_TUNING's q_pos 1e4, rate 0.3; 5 closed-loop runs each).
 GRID = [{"q_pos": 3e3, "rate": 0.3}, {"q_pos": 1e4, "rate": 0.3}, {"q_pos": 3e4, "rate": 0.3},
         {"q_pos": 1e4, "rate": 0.1}, {"q_pos": 1e4, "rate": 1.0}]
+
+
+#: The controller every model is compared under: Algorithm 1 as written (``EXACT``, no offset-free estimate) with
+#: PLAIN_TUNING's input weight, horizon and terminal weight, so the table compares models, not controllers (the
+#: GNN's default controller is measured in docs/results/tracking.md).
+COMPARED = {k: PLAIN_TUNING[k] for k in ("horizon", "r", "q_terminal")}
 
 
 def run_case(model, shape, seconds, tuning, plan_every=20, radius_mm=40.0, period=10.0):
@@ -52,7 +60,7 @@ def run_case(model, shape, seconds, tuning, plan_every=20, radius_mm=40.0, perio
 
     plant = TrunkSim()
     ref = make_reference(shape, radius_mm, period, seconds, plant.rest_state(), plant.dt)
-    ctrl = controller_for(model, plant, ref, **tuning)
+    ctrl = controller_for(model, plant, ref, options=EXACT, **{**COMPARED, **tuning})
     res = run_tracking(plant, ctrl, ref, seconds, plan_every=plan_every)
     s = res.summary()
     s["cpu_median_ms"] = float(np.median(1e3 * res.timings["cpu"]))
@@ -162,7 +170,8 @@ def main(argv=None) -> int:
 
         plant = TrunkSim()
         ref = make_reference("circle", 40.0, 10.0, 1.0, plant.rest_state(), plant.dt)
-        res = run_tracking(plant, controller_for(model, plant, ref, lifted_fast=False, **results["Koopman"]["tuning"]),
+        res = run_tracking(plant, controller_for(model, plant, ref, options=EXACT, lifted_fast=False,
+                                                 **{**COMPARED, **results["Koopman"]["tuning"]}),
                            ref, 1.0, settle_seconds=0.5, plan_every=0)
         st, cpu = 1e3 * res.timings["total"], 1e3 * res.timings["cpu"]
         results["Koopman"]["generic_step_ms"] = {"median": float(np.median(st)), "p95": float(np.percentile(st, 95)),

@@ -145,6 +145,8 @@ def main(argv=None) -> dict:
     ap.add_argument("--steps", type=int, default=300, help="closed-loop steps per run (default: 300)")
     ap.add_argument("--m1000-repeats", type=int, default=10, help="condense + QP repeats per M = 1000 run (default: 10)")
     ap.add_argument("--model", type=Path, default=ROOT / "data" / "trunk_gnn.npz", help="the model file (default: data/trunk_gnn.npz in the checkout)")
+    ap.add_argument("--old-model", type=Path, default=None,
+                    help="the old commit's model file, when its default model was another (default: --model)")
     ap.add_argument("--quick", action="store_true", help="one round, 120 steps, 4 repeats (default: off)")
     ap.add_argument("--json", type=Path, default=None, help="write the summary table as JSON (default: none)")
     ap.add_argument("--plot", type=Path, default=None, help="bar chart of the stage medians, PNG/PDF/SVG (default: none)")
@@ -154,8 +156,9 @@ def main(argv=None) -> dict:
     for path in (args.json, args.plot):
         if path is not None:
             check_output_path(path)
-    if not args.model.is_file():
-        raise SystemExit(f"model file not found: {args.model}")
+    for path in (args.model, args.old_model):
+        if path is not None and not path.is_file():
+            raise SystemExit(f"model file not found: {path}")
     rounds, steps, reps = (1, 120, 4) if args.quick else (args.rounds, args.steps, args.m1000_repeats)
     gf0 = dgemm_gflops()
     runs = {"old": {c: [] for c in CASES}, "new": {c: [] for c in CASES}}
@@ -167,7 +170,8 @@ def main(argv=None) -> dict:
                 for ver in order:
                     code = old_root if ver == "old" else ROOT
                     print(f"round {r + 1}/{rounds}: {case:<9} {ver}", file=sys.stderr, flush=True)
-                    runs[ver][case].append(measure(code, case, reps if case == "m1000" else steps, args.model))
+                    model = args.old_model if ver == "old" and args.old_model is not None else args.model
+                    runs[ver][case].append(measure(code, case, reps if case == "m1000" else steps, model))
     gf1 = dgemm_gflops()
     table = summarize(runs, args.target)
     print_table(table, (gf0, gf1))
