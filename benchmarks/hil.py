@@ -7,7 +7,8 @@ The chain is ``TrunkRobot -> DynamixelBus -> Protocol 2.0 bytes -> FakeSerialPor
 TrunkSimBridge -> TrunkSim``, the measurement comes back through ``SimMocap`` and the robot's filtered finite
 differences (:func:`gnnmpc_lite.hardware.hil_trunk`, seen in millimetres through ``SimInputPlant``). Circle of
 radius 40 mm, period 10 s, 2 s settle then two periods (20 s), N = 20 at 100 Hz
-(:data:`gnnmpc_lite.control.tracking.TRUNK_TUNING`); every run uses the same model, tuning and reference.
+with ``EXACT`` and :data:`gnnmpc_lite.control.tracking.PLAIN_TUNING` (no offset-free estimate: the comparison is of
+the chain, not of the controller); every run uses the same model, tuning and reference.
 
 Cases:
 
@@ -39,7 +40,11 @@ ROOT = Path(__file__).resolve().parents[1]
 
 from gnnmpc_lite.cli.app import HelpFormatter
 from gnnmpc_lite.io import atomic_open, load_model, write_atomic
-from gnnmpc_lite.control.tracking import make_reference, run_tracking, trunk_controller
+from gnnmpc_lite.control.options import EXACT
+from gnnmpc_lite.control.tracking import PLAIN_TUNING, make_reference, run_tracking, trunk_controller
+
+#: The controller of every run: Algorithm 1 as written with the plain weights.
+PLAIN = dict(options=EXACT, **PLAIN_TUNING)
 
 _FAULTS = ("drop_byte", "corrupt_byte", "bad_crc", "garbage", "drop_tx", "corrupt_tx", "no_reply")
 REALISTIC = dict(tau=0.02, baudrate=1_000_000, latency=0.001)
@@ -68,7 +73,7 @@ def run_case(model, hil_kwargs, seconds, radius_mm=40.0, period=10.0):
     extra = {}
     t0 = time.perf_counter()
     if hil_kwargs is None:
-        res = run_tracking(sim, trunk_controller(model, sim, ref), ref, seconds)
+        res = run_tracking(sim, trunk_controller(model, sim, ref, **PLAIN), ref, seconds)
     else:
         kw = dict(hil_kwargs)
         if isinstance(kw.get("faults"), str):
@@ -76,7 +81,7 @@ def run_case(model, hil_kwargs, seconds, radius_mm=40.0, period=10.0):
         robot, bridge = hil_trunk(sim, **kw)
         plant = SimInputPlant(robot, bridge)
         with plant:
-            res = run_tracking(plant, trunk_controller(model, plant, ref), ref, seconds)
+            res = run_tracking(plant, trunk_controller(model, plant, ref, **PLAIN), ref, seconds)
         extra = {"overruns": robot.stats["overruns"], "rate_limited": robot.stats["rate_limited"],
                  "resends": robot.stats["resends"], "bus_retries": robot.bus.stats["retries"]}
     wall = time.perf_counter() - t0

@@ -170,7 +170,7 @@ def main(argv=None) -> dict:
                 for ver in order:
                     code = old_root if ver == "old" else ROOT
                     print(f"round {r + 1}/{rounds}: {case:<9} {ver}", file=sys.stderr, flush=True)
-                    model = args.old_model if ver == "old" and args.old_model is not None else args.model
+                    model = (args.old_model if ver == "old" and args.old_model is not None else args.model).resolve()
                     runs[ver][case].append(measure(code, case, reps if case == "m1000" else steps, model))
     gf1 = dgemm_gflops()
     table = summarize(runs, args.target)

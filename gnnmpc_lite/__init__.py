@@ -25,7 +25,7 @@ from .qp.data import CondensedQP
 from .control.references import Reference, circle, figure_eight, from_trajectory, rest
 from .sim import TrunkParams, quasi_periodic, random_walk
 from .terms import CostTerms, NodeConstraint, NodeRows
-from .control.tracking import TRUNK_TUNING, TrackingResult, run_tracking, trunk_controller
+from .control.tracking import PLAIN_TUNING, TRUNK_OPTIONS, TRUNK_TUNING, TrackingResult, run_tracking, trunk_controller
 from .train.fitting import TrainConfig, fit
 
 __version__ = "0.1.0"
@@ -37,7 +37,7 @@ __all__ = [
     "EXACT", "FAST", "Fresh", "Hooks", "OffsetFree", "Preparation", "RTIOptions", "Reuse", "Condenser", "CondensedQP", "Controller", "CostTerms", "DynamicsModel", "GNNConfig", "GNNDynamics", "Graph",
     "LinearGraphDynamics", "MLP", "NodeConstraint", "NodeRows", "NonFiniteError", "Normalization", "OCP", "Obstacle",
     "Plant", "QPError", "QPResult", "QPSettings", "QPSolver", "QPStatus", "Reference", "SQPRTIController",
-    "TRUNK_TUNING", "TrackingResult", "TrainConfig", "TrunkParams", "TrunkRobot", "chain", "circle", "condense",
+    "PLAIN_TUNING", "TRUNK_OPTIONS", "TRUNK_TUNING", "TrackingResult", "TrainConfig", "TrunkParams", "TrunkRobot", "chain", "circle", "condense",
     "figure_eight", "fit", "from_trajectory", "load_model", "quasi_periodic", "random_walk", "rest", "run_tracking",
     "save_model", "tracking_ocp", "trunk_controller",
 ]

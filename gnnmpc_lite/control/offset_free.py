@@ -35,6 +35,8 @@ False``, the lifted Koopman one) cannot see the disturbance and is refused.
 
 from __future__ import annotations
 
+import inspect
+
 from dataclasses import dataclass
 
 import numpy as np
@@ -169,9 +171,21 @@ class OffsetFreeModel:
         self._fresh = None  # the measurement the reference correction has not yet seen
 
     def __getattr__(self, name):  # graph, n_node, kind, ... of the wrapped model
-        if name in ("inner", "settings", "_step", "linearize_rollout"):  # the wrapped one-pass sweep has no disturbance
+        if name in ("inner", "settings", "_step"):
             raise AttributeError(name)
+        if name == "linearize_rollout":  # the one-pass sweep, where the wrapped model's carries the disturbance
+            sweep = getattr(self.inner, "linearize_rollout", None)
+            if sweep is None or "offset" not in inspect.signature(sweep).parameters:
+                raise AttributeError(name)
+            return self._linearize_rollout
         return getattr(self.inner, name)
+
+    def _linearize_rollout(self, x0, us):
+        r"""``(xs (N+1, M, nx), lin)`` in one sweep of the wrapped model: :math:`x_{k+1} = F(x_k, u_k) + D w` and
+        its linearization with offsets :math:`c_k + D w` (equal to :meth:`rollout` and :meth:`linearize` to
+        rounding)."""
+        d = self.disturbance()
+        return self.inner.linearize_rollout(x0, us, offset=None if np.isscalar(d) else d)
 
     # ------------------------------------------------------------------ the disturbance term
     def _setup(self, shape) -> None:

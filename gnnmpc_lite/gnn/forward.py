@@ -104,11 +104,13 @@ def integrate_into(x, dv, dt, out) -> None:
     out[..., :3] += x[..., :3]
 
 
-def sweep(model, x0, us):
+def sweep(model, x0, us, offset=None):
     """The rollout of ``model`` from trusted ``x0 (M, 6)`` under ``us (N, nu)`` through :func:`forward_pass`,
     keeping the activations: ``xs (N+1, M, 6)`` and ``([psi layer (N, E, w)], [phi layer (N, M, w)])``, the
     activations written straight into one ``(N, ...)`` array per layer (the Jacobians' forward pass). The states
-    equal :meth:`~gnnmpc_lite.gnn.GNNDynamics.rollout`'s to rounding: that one runs the prediction path."""
+    equal :meth:`~gnnmpc_lite.gnn.GNNDynamics.rollout`'s to rounding: that one runs the prediction path.
+    ``offset`` (trusted ``(M, 6)``, optional) is added to every predicted state: :math:`x_{k+1} = F(x_k, u_k) + d`,
+    the offset-free disturbance (:mod:`gnnmpc_lite.control.offset_free`)."""
     n = us.shape[0]
     xs = np.empty((n + 1,) + x0.shape)
     xs[0] = x0
@@ -119,4 +121,6 @@ def sweep(model, x0, us):
         out = ([a[k] for a in stacked[0]], [a[k] for a in stacked[1]])
         dv, _ = forward_pass(model, xs[k], us[k], keep=True, out=out)
         integrate_into(xs[k], dv, model.dt, xs[k + 1])
+        if offset is not None:
+            xs[k + 1] += offset
     return xs, stacked

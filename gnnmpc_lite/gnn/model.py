@@ -304,7 +304,7 @@ class GNNDynamics:
             raise ValueError(f"`xs` must have shape (N, M, 6), got {xs.shape}")
         return jacobian_blocks(self, xs, us)
 
-    def linearize_rollout(self, x0, us) -> tuple[np.ndarray, LinearGraphDynamics]:
+    def linearize_rollout(self, x0, us, *, offset=None) -> tuple[np.ndarray, LinearGraphDynamics]:
         r"""The nominal rollout and its linearization from one forward sweep (SQP-RTI steps 1-2).
 
         Equals ``xs = rollout(x0, us)`` (to rounding: the rollout here runs :meth:`forward_pass`, ``rollout`` the
@@ -315,6 +315,10 @@ class GNNDynamics:
         ----------
         x0 : array_like, shape (M, 6)
         us : array_like, shape (N, nu)
+        offset : array_like, shape (M, 6), optional
+            A constant :math:`d` added to every predicted state, :math:`\hat x_{k+1} = F(\hat x_k, \hat u_k) + d`
+            (the offset-free disturbance :math:`D w`, :mod:`gnnmpc_lite.control.offset_free`); the Jacobians are
+            :math:`F`'s and the offsets become :math:`c_k + d`.
 
         Returns
         -------
@@ -325,7 +329,9 @@ class GNNDynamics:
         us = as_float_array(us, "us", (None, self.nu))
         if us.shape[0] == 0:
             raise ValueError("`us` must hold at least one stage, got shape (0, nu)")
-        xs, stacked = sweep(self, x0, us)  # forward_pass stage by stage, the activations kept
+        if offset is not None:
+            offset = as_float_array(offset, "offset", (self.graph.n_node, NX))
+        xs, stacked = sweep(self, x0, us, offset)  # forward_pass stage by stage, the activations kept
         return xs, jacobian_blocks(self, xs[:-1], us, acts=stacked, x_next=xs[1:])
 
     def linearize_frozen(self, xs, us) -> LinearGraphDynamics:

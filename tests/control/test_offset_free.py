@@ -308,3 +308,25 @@ def test_nodes_that_are_not_integers_are_refused_not_truncated(bad, error):
         OffsetFree(nodes=bad)
     assert OffsetFree(nodes=[2.0, np.int64(3)]).nodes == (2, 3)  # integers written as floats are the integers
     assert OffsetFree(nodes=1).nodes == (1,)
+
+
+def test_offset_free_sweep_equals_the_rollout_and_linearization_with_the_disturbance():
+    """The wrapped GNN's one-pass sweep carries the disturbance: ``linearize_rollout`` of the offset-free model equals
+    its own ``rollout`` and ``linearize`` (x_{k+1} = F + D w, offsets c_k + D w) to rounding, and a model whose sweep
+    cannot take an offset offers none (the controller then rolls out and linearizes separately)."""
+    from gnnmpc_lite import GNNConfig, GNNDynamics, chain
+
+    gnn = GNNDynamics.init(chain(4), 3, 0.01, GNNConfig(psi_hidden=(8,), msg_dim=4, phi_hidden=(8,)), seed=3)
+    rng = np.random.default_rng(0)
+    x0, us = 0.02 * rng.standard_normal((4, 6)), 0.5 * rng.standard_normal((5, 3))
+    est = OffsetFreeModel(gnn, OffsetFree(gain=1.0))
+    est.applied(x0, us[0])
+    est.observe(gnn.step(x0, us[0]) + np.concatenate([0.01 * 1e-2 * np.ones((4, 3)), 1e-2 * np.ones((4, 3))], 1))
+    assert np.abs(est.w).max() > 1e-3  # a disturbance to carry
+    xs, lin = est.linearize_rollout(x0, us)
+    np.testing.assert_allclose(xs, est.rollout(x0, us), rtol=0, atol=1e-13)
+    ref = est.linearize(xs[:-1], us)
+    np.testing.assert_allclose(lin.c, ref.c, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(lin.A_self, ref.A_self, rtol=0, atol=1e-12)
+    assert not np.allclose(lin.c, gnn.linearize(xs[:-1], us).c)  # the disturbance is in the offsets
+    assert not hasattr(OffsetFreeModel(MassChain(), OffsetFree()), "linearize_rollout")
