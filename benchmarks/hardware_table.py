@@ -296,6 +296,10 @@ def main(argv=None) -> int:
     summary["open_loop"] = {r["label"]: {"mean_mm": r["mean_mm"], "std_mm": r["std_mm"]} for r in table}
     summary["missing"] = [lab for lab, _ in kinds if lab not in results]
     if args.json is not None:
+        from gnnmpc_lite.cli.provenance import provenance
+
+        summary["provenance"] = provenance(dgemm_gflops=gflops,
+                                           dgemm_note="the step CPU columns; the errors do not depend on it")
         write_atomic(args.json, json.dumps(summary, indent=2, default=float) + "\n")
     if args.plot is not None:
         from benchmarks.baselines import plot

@@ -85,18 +85,11 @@ def ablate(labels, seconds: float, offset_free: bool, log=print) -> dict:
 
 
 def markdown(res: dict) -> str:
-    """Rows: profiles; columns: models, each ``mean mm (change vs full)``."""
-    labels = list(res)
-    rows = list(next(iter(res.values())))
-    lines = ["| plant | " + " | ".join(labels) + " |", "| --- |" + " --- |" * len(labels)]
-    for row in rows:
-        cells = []
-        for lab in labels:
-            full = res[lab][rows[0]]["mean_error_mm"]
-            m = res[lab][row]["mean_error_mm"]
-            cells.append(f"{m:.2f}" if row == rows[0] else f"{m:.2f} ({m - full:+.2f}, {100 * (m - full) / full:+.0f} %)")
-        lines.append(f"| {row} | " + " | ".join(cells) + " |")
-    return "\n".join(lines)
+    """Rows: profiles; columns: models, each ``mean mm (change vs full)``
+    (:func:`gnnmpc_lite.cli.result_tables.ablation_markdown`, the renderer of docs/results/hardware.md)."""
+    from gnnmpc_lite.cli.result_tables import ablation_markdown
+
+    return ablation_markdown(res)
 
 
 def plot(res: dict, path: Path | None = None):
@@ -158,8 +151,13 @@ def main(argv=None) -> int:
     res = ablate(labels, a.seconds, a.offset_free, log=lambda s: print(s, flush=True))
     print(markdown(res))
     if a.json is not None:
+        from gnnmpc_lite.cli.provenance import provenance
+
         write_atomic(a.json, json.dumps({"dgemm_gflops": gflops, "seconds": a.seconds, "offset_free": a.offset_free,
-                                         "seed": RUN_SEED, "effects": EFFECTS, "results": res}, indent=2) + "\n")
+                                         "seed": RUN_SEED, "effects": EFFECTS, "results": res,
+                                         "provenance": provenance(dgemm_gflops=gflops,
+                                                                  dgemm_note="not needed: errors only")},
+                                        indent=2) + "\n")
     if a.plot is not None:
         plot(res, a.plot)
         print(f"figure: {a.plot}")

@@ -271,8 +271,10 @@ def main(argv=None) -> int:
     out = dict(model=str(args.model or args.out), phi=list(cfg.phi_hidden), psi=list(cfg.psi_hidden), msg=cfg.msg_dim,
                phi_flops=model.phi.flops_forward(), psi_flops=model.psi.flops_forward(), dgemm_gflops=gflops,
                train=info, rows=rows)
+    from gnnmpc_lite.cli.provenance import provenance
     from gnnmpc_lite.io import write_atomic
 
+    out["provenance"] = provenance(dgemm_gflops=gflops)
     write_atomic(args.results, json.dumps(out, indent=1))
     plot(rows, args.plot)
     print(f"wrote {args.results} and {args.plot}")

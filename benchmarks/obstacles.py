@@ -36,6 +36,7 @@ from pathlib import Path
 
 import numpy as np
 
+from gnnmpc_lite.cli.provenance import provenance
 from gnnmpc_lite.timing import dgemm_gflops
 from gnnmpc_lite.obstacles.avoidance import METHODS
 from gnnmpc_lite.io import load_model, write_atomic
@@ -236,6 +237,7 @@ def main(argv=None) -> dict:
         if args.json is not None:  # after every group, so a long run keeps what it has
             write_atomic(args.json, json.dumps(dict(out, dgemm_gflops=gflops), indent=2) + "\n")
     out["dgemm_gflops"] = gflops
+    out["provenance"] = provenance(dgemm_gflops=gflops, command=out["command"])
     if 5 in chosen:
         many = many_obstacles(model, 2.0 if args.quick else 3.0)
         print(f"\n5. many obstacles (barrier, same run): {many['one']['K']} sphere {many['one']['cpu_median_ms']:.2f} ms, "

@@ -42,6 +42,7 @@ from pathlib import Path
 import numpy as np
 
 from gnnmpc_lite.control.options import EXACT, FAST, Fresh, RTIOptions, Reuse
+from gnnmpc_lite.cli.result_tables import RTI_LABELS, rti_markdown
 from gnnmpc_lite.timing import dgemm_gflops
 
 CONFIGS = ("base", "split", "daqp", "float32", "reuse", "keep", "spread")
@@ -217,58 +218,13 @@ def print_summary(s: dict, M: int) -> None:
           f"{'met' if best['feedback_met'] else 'MISSED'} ({best['feedback_cpu_ms']:.2f} ms)")
 
 
-LABELS = {"base": "base: frozen, single phase, OSQP, float64, fresh rollout",
-          "split": "+ RTI preparation / feedback split", "daqp": "+ DAQP instead of OSQP",
-          "float32": "+ float32 forward passes (prediction path)", "reuse": "+ rollout reuse (every 20, 1 mm)",
-          "keep": "+ kept sensitivities for reused nominals",
-          "spread": "+ each refresh spread over four periods (FAST)"}
+LABELS = RTI_LABELS
 
 
 def markdown(s: dict) -> str:
-    """The summary's tables in Markdown (docs/realtime.md is written from a run's JSON this way)."""
-    out = [f"Budget: 1 GFLOP at the run's slower dgemm rate ({min(s['dgemm_gflops']):.1f} GFLOP/s) = "
-           f"**{s['budget_ms']:.1f} ms**; feedback target **{s['budget_ms'] / 5:.1f} ms**.", "",
-           "| configuration | period CPU [ms] (p95) | max | feedback CPU [ms] (p95) | x previous | x base | rollout | "
-           "linearize | condense | QP | EE error / radius | QP failures |",
-           "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
-    for c, r in s["configs"].items():
-        out.append(f"| {LABELS.get(c, c)} | {r['cpu_ms']:.1f} ({r['cpu_p95_ms']:.1f}) | {r.get('cpu_max_ms', float('nan')):.1f} | "
-                   f"{r['feedback_cpu_ms']:.2f} "
-                   f"({r['feedback_cpu_p95_ms']:.2f}) | {r['ratio_to_previous']:.2f} | {r['ratio_to_base']:.2f} | "
-                   f"{r['shift_ms']:.1f} | {r['linearize_ms']:.1f} | {r['condense_ms']:.1f} | {r['solve_ms']:.2f} | "
-                   f"{100 * r['ee_mean_frac']:.1f} % | {r['failures']} |")
-    if s.get("long"):
-        r = s["long"]
-        out += ["", f"{r['periods']} periods in a row of `FAST` on the {r['M']}-disc member, after 50 settling ones:", "",
-                "| median [ms] | p95 | p99 | max | periods over the budget | feedback median / max [ms] | "
-                "EE error / radius | QP failures |", "| --- | --- | --- | --- | --- | --- | --- | --- |",
-                f"| {r['median_ms']:.2f} | {r['p95_ms']:.2f} | {r['p99_ms']:.2f} | {r['max_ms']:.2f} | "
-                f"{r['over_budget']} | {r['feedback_median_ms']:.2f} / {r['feedback_max_ms']:.2f} | "
-                f"{100 * r['ee_mean_frac']:.2f} % | {r['failures']} |"]
-    if s.get("errors"):
-        base = s["errors"][0]["mean_frac"]
-        out += ["", f"Closed loop on the {s['errors'][0]['M']}-disc member (MuJoCo):", "",
-                "| configuration | mean EE error / radius | x base | max [mm] | step CPU [ms] | QP failures |",
-                "| --- | --- | --- | --- | --- | --- |"]
-        out += [f"| {LABELS.get(r['config'], r['config'])} | {100 * r['mean_frac']:.2f} % | "
-                f"{r['mean_frac'] / base:.3f} | {r['max_mm']:.4f} | {r['cpu_ms']:.1f} | {r['failures']} |"
-                for r in s["errors"]]
-    if s.get("trunk"):
-        base = s["trunk"][0]["mean_mm"]
-        out += ["", "The 4-node trunk's 40 mm circle (MuJoCo, shipped model):", "",
-                "| configuration | mean / max EE error [mm] | x default | step CPU [ms] | feedback CPU [ms] "
-                "| QP failures |",
-                "| --- | --- | --- | --- | --- | --- |"]
-        out += [f"| {r['config']} | {r['mean_mm']:.3f} / {r['max_mm']:.3f} | {r['mean_mm'] / base:.3f} | "
-                f"{r['cpu_ms']:.2f} | {r['feedback_cpu_ms']:.2f} | {r['failures']} |" for r in s["trunk"]]
-    if s.get("full"):
-        out += ["", "Full sensitivities (split, DAQP, float32; then with rollout reuse and kept sensitivities):", "",
-                "| M | configuration | period CPU [ms] | feedback CPU [ms] | within the budget | EE error / radius |",
-                "| --- | --- | --- | --- | --- | --- |"]
-        out += [f"| {r['M']} | {LABELS.get(r['config'], r['config'])} | {r['cpu_ms']:.1f} | {r['feedback_cpu_ms']:.1f} "
-                f"| {'yes' if r['cpu_ms'] <= s['budget_ms'] else 'no'} | {100 * r['ee_mean_frac']:.1f} % |"
-                for r in s["full"]]
-    return "\n".join(out)
+    """The summary's tables in Markdown (:func:`gnnmpc_lite.cli.result_tables.rti_markdown`, the renderer of
+    docs/results/realtime.md)."""
+    return rti_markdown(s)
 
 
 def plot(s: dict, path: Path) -> None:
@@ -418,8 +374,10 @@ def main(argv=None) -> None:
     if args.markdown:
         print(markdown(s))
     if args.json is not None:
+        from gnnmpc_lite.cli.provenance import provenance
         from gnnmpc_lite.io import write_atomic
 
+        s["provenance"] = provenance(dgemm_gflops=s["dgemm_gflops"], dgemm_note="single thread, thread CPU")
         write_atomic(args.json, json.dumps(s, indent=2).encode())
     if args.plot is not None:
         plot(s, args.plot)
