@@ -198,7 +198,7 @@ def scalability_members(result) -> str:
     out += ["", f"Against the targets: every row on MuJoCo; the M = {top} median period within the budget with the "
             f"default (frozen, `FAST`): {frozen[top]['cpu_ms']:.2f} ms against {budget:.1f} ms, "
             f"{'met' if frozen[top]['cpu_ms'] <= budget else 'missed'}; with full sensitivities "
-            f"{full[top]['cpu_ms']:.1f} ms, {'met' if full[top]['cpu_ms'] <= budget else 'missed'} "
+            f"{full[top]['cpu_ms']:.2f} ms, {'met' if full[top]['cpu_ms'] <= budget else 'missed'} "
             "([realtime.md](realtime.md#against-the-targets) says what limits it). Condense log-log slope between "
             f"M = 100 and {top} (thread CPU): {slope['toeplitz_ms']:.2f} (Toeplitz) and {slope['generic_ms']:.2f} "
             f"(generic), {'both' if max(slope.values()) <= 1.1 else 'not both'} <= 1.1. Toeplitz against generic at "
