@@ -106,6 +106,10 @@ def _print_exit(message) -> int:  # a script's SystemExit("message"): an input i
 
 
 def cmd_docs(args) -> int:
+    if args.results:
+        from . import results
+
+        return results.run(check=args.check)
     return notebook_docs.run(args)
 
 
@@ -167,7 +171,8 @@ DESCRIPTIONS = {
              "still (gnnmpc_lite.sim.workspace.measure_reach). Choose the bounds so the reach covers the references "
              "you will track (docs/guide/bring_a_plant.md); --limit measures other bounds without editing the file.",
     "docs": "Execute the notebooks (full runs unless --fast) and write them with their figures into docs/notebooks/ "
-            "as markdown + PNGs, with a table of each one's run time (docs/notebooks/README.md).",
+            "as markdown + PNGs, with a table of each one's run time (docs/notebooks/README.md). --results instead "
+            "fills every marked block of README.md and docs/ from its stored result file (docs/results/README.md).",
 }
 
 
@@ -349,6 +354,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = add("docs", "render the notebooks with their figures into docs/notebooks/")
     notebook_docs.add_arguments(p)
+    p.add_argument("--results", action="store_true",
+                   help="instead of the notebooks: fill the marked blocks of README.md and docs/ from their stored "
+                        "result files (gnnmpc_lite.cli.results); with --check, list the blocks that differ and exit "
+                        "with code 1 if one does")
     p.set_defaults(func=cmd_docs)
     return parser
 

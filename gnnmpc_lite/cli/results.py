@@ -276,3 +276,28 @@ def write_pages(pages=None, root: Path | None = None) -> list[Path]:
             write_atomic(p, new)
             changed.append(p)
     return changed
+
+
+def run(check: bool = False, root: Path | None = None) -> int:
+    """``gnnmpc-lite docs --results [--check]``: rewrite every marked page, or with ``check`` list the blocks that
+    differ from their result files; prints one line per page or block, returns the exit code (1: a block differs)."""
+    root = ROOT if root is None else Path(root)
+    pages = marked_pages(root)
+    if check:
+        found = check_pages(pages, root)
+        for line in found:
+            print(line)
+        print(f"{len(found)} marked blocks or figures differ from their result files in {len(pages)} pages"
+              + ("; write them with `gnnmpc-lite docs --results`" if found else ""))
+        return 1 if found else 0
+    changed = write_pages(pages, root)
+    for p in changed:
+        print(f"rewrote {p.relative_to(root)}")
+    print(f"{len(changed)} of {len(pages)} marked pages rewritten from their result files")
+    return 0
+
+
+if __name__ == "__main__":
+    import sys
+
+    raise SystemExit(run(check="--check" in sys.argv[1:]))
