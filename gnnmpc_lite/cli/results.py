@@ -43,8 +43,8 @@ ROOT = Path(__file__).resolve().parents[2]
 
 #: A generated block: the opening marker on its own line, the generated text, the closing marker.
 BLOCK = re.compile(r"^(?P<open><!-- result: (?P<args>[^\n]*?) -->)\n(?P<body>.*?)^<!-- /result -->", re.S | re.M)
-#: An inline figure: its marker, the figure, the closing marker (one line).
-FIGURE = re.compile(r"(?P<open><!-- figure: (?P<args>[^\n]*?) -->)(?P<body>[^\n]*?)<!-- /figure -->")
+#: An inline figure: its marker, the figure, the closing marker (one line; a marker quoted in backticks is text).
+FIGURE = re.compile(r"(?<!`)(?P<open><!-- figure: (?P<args>[^\n]*?) -->)(?P<body>[^\n]*?)<!-- /figure -->")
 
 
 class ResultKeyError(KeyError):

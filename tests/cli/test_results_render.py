@@ -89,3 +89,14 @@ def test_provenance_of_a_run_now():
     assert "dgemm: 1.0 / 2.5 GFLOP/s before / after" in provenance_line(p, "x.json")
     assert "dgemm: not needed" in provenance_line(dict(p, dgemm_gflops=None, dgemm_note="not needed"), "x.json")
     assert "unknown, stored at `c0ffee1`" in provenance_line(dict(p, commit="unknown", stored_at="c0ffee1"), "x")
+
+
+def test_docs_results_check_exit_code_and_quoted_markers_are_text(checkout, capsys):
+    from gnnmpc_lite.cli.results import run
+
+    page = checkout / "docs" / "p.md"
+    page.write_text(f"Syntax: `<!-- figure: FILE KEY FORMAT -->x<!-- /figure -->`.\n\n{EXPECTED}\n")
+    assert run(check=True, root=checkout) == 0
+    page.write_text(page.read_text().replace("| b | 5.00 s |", "| b | 5 s |"))
+    assert run(check=True, root=checkout) == 1 and "docs/p.md:3" in capsys.readouterr().out
+    assert run(root=checkout) == 0 and run(check=True, root=checkout) == 0
