@@ -8,9 +8,9 @@ Every result file a page is rendered from (:mod:`gnnmpc_lite.cli.results`) holds
 
 ``dgemm_gflops`` is :func:`gnnmpc_lite.timing.dgemm_gflops` (one rate, or the rates before and after the run), or
 ``null`` where the figures do not depend on the machine's speed (``dgemm_note`` then says why). ``commit`` is the
-commit whose code ran, ``"unknown"`` where it is not known (``stored_at`` then names the commit that stored the file). A benchmark adds it
-with :func:`provenance` when it writes ``--json``; :func:`provenance_line` is the line each rendered table opens
-with.
+commit whose code ran, ``"unknown"`` where it is not known (``stored_at`` then names the commit that stored the
+file). A benchmark adds the object with :func:`provenance` when it writes ``--json``; :func:`provenance_line` is the
+line each rendered table opens with.
 """
 
 from __future__ import annotations
