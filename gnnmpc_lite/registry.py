@@ -68,6 +68,9 @@ def check_plant(path, plant, *, force: bool = False) -> str | None:
                 f"checks that it is {plant.plant} (stamp it: `gnnmpc-lite report {path} --stamp-plant PLANT`)")
     if stored.fingerprint == plant.fingerprint:
         return None
+    if plant.wraps is not None and stored.fingerprint == plant.wraps:
+        return (f"note: {path} was trained on {stored.plant}, which {plant.plant} wraps: its actuators, sensing and "
+                "latency are not in the model")
     what = (f"{path} was trained on {stored.plant} (plant fingerprint {stored.fingerprint}) but the plant is "
             f"{plant.plant} (fingerprint {plant.fingerprint})")
     if not force:

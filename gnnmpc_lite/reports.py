@@ -113,11 +113,15 @@ class PlantStamp:
         A name for messages (the description file and its ``name``, or the built-in trunk).
     family : bool
         True for a family generator: the fingerprint leaves out the member's size, so every member matches.
+    wraps : str, optional
+        The fingerprint of the plant whose physics this one wraps (the ``hil`` profile wraps the built-in trunk with
+        its actuators and sensing): a model of that plant is accepted on this one, with a note.
     """
 
     fingerprint: str
     plant: str
     family: bool = False
+    wraps: str | None = None
 
     def __post_init__(self):
         if not (isinstance(self.fingerprint, str) and len(self.fingerprint) == 16
@@ -127,17 +131,22 @@ class PlantStamp:
             raise TypeError(f"`plant` must be a str, got {type(self.plant).__name__}")
         if not isinstance(self.family, bool):
             raise TypeError(f"`family` must be a bool, got {type(self.family).__name__}")
+        if self.wraps is not None and not (isinstance(self.wraps, str) and len(self.wraps) == 16):
+            raise ValueError(f"`wraps` must be None or a 16-digit fingerprint, got {self.wraps!r}")
 
     def to_json(self) -> str:
-        """The stamp as a JSON object."""
-        return json.dumps(asdict(self), sort_keys=True)
+        """The stamp as a JSON object (``wraps`` only where it is set)."""
+        d = asdict(self)
+        if d["wraps"] is None:
+            del d["wraps"]
+        return json.dumps(d, sort_keys=True)
 
     @classmethod
     def from_json(cls, text: str) -> "PlantStamp":
-        """Inverse of :meth:`to_json`; refuses unknown or missing fields by name."""
+        """Inverse of :meth:`to_json`; refuses unknown or missing fields by name (``wraps`` is optional)."""
         d = json.loads(text)
         names = {f.name for f in fields(cls)}
-        if not isinstance(d, dict) or set(d) != names:
+        if not isinstance(d, dict) or set(d) - names or names - {"wraps"} - set(d):
             raise ValueError(f"a plant stamp needs fields {sorted(names)}, got "
                              f"{sorted(d) if isinstance(d, dict) else type(d).__name__}")
         return cls(**d)

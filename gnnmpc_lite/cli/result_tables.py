@@ -70,12 +70,8 @@ def rti_markdown(s: dict) -> str:
         out += [f"| {label(r['config'])} | {100 * r['mean_frac']:.2f} % | {r['mean_frac'] / base:.3f} | "
                 f"{r['max_mm']:.4f} | {r['cpu_ms']:.1f} | {r['failures']} |" for r in s["errors"]]
     if s.get("trunk"):
-        base = s["trunk"][0]["mean_mm"]
-        out += ["", "The 4-node trunk's 40 mm circle (MuJoCo, shipped model):", "",
-                "| configuration | mean / max EE error [mm] | x default | step CPU [ms] | feedback CPU [ms] "
-                "| QP failures |", "| --- | --- | --- | --- | --- | --- |"]
-        out += [f"| {r['config']} | {r['mean_mm']:.3f} / {r['max_mm']:.3f} | {r['mean_mm'] / base:.3f} | "
-                f"{r['cpu_ms']:.2f} | {r['feedback_cpu_ms']:.2f} | {r['failures']} |" for r in s["trunk"]]
+        out += [""] + trunk_markdown(s["trunk"], s.get("trunk_caption", "The 4-node trunk's 40 mm circle (MuJoCo, "
+                                                                         "shipped model):"))
     if s.get("full"):
         out += ["", "Full sensitivities (split, DAQP, float32; then with rollout reuse and kept sensitivities):", "",
                 "| M | configuration | period CPU [ms] | feedback CPU [ms] | within the budget | EE error / radius |",
@@ -84,6 +80,23 @@ def rti_markdown(s: dict) -> str:
                 f"| {'yes' if r['cpu_ms'] <= s['budget_ms'] else 'no'} | {100 * r['ee_mean_frac']:.1f} % |"
                 for r in s["full"]]
     return "\n".join(out)
+
+
+def trunk_markdown(rows, caption: str) -> list:
+    """The levers on the 4-node trunk (``benchmarks.rti.trunk_errors`` rows): caption, then one row per
+    configuration with its error relative to the first row's."""
+    base = rows[0]["mean_mm"]
+    return [caption, "", "| configuration | mean / max EE error [mm] | x first row | step CPU [ms] | feedback CPU [ms] "
+            "| QP failures |", "| --- | --- | --- | --- | --- | --- |"] + [
+        f"| {r['config']} | {r['mean_mm']:.3f} / {r['max_mm']:.3f} | {r['mean_mm'] / base:.3f} | "
+        f"{r['cpu_ms']:.2f} | {r['feedback_cpu_ms']:.2f} | {r['failures']} |" for r in rows]
+
+
+@table("rti_trunk")
+def rti_trunk(result) -> str:
+    """The levers on the 4-node trunk stored on their own (``{"trunk": rows, "provenance": ...}``)."""
+    return "\n".join([provenance_line(result.provenance, result.path), ""] + trunk_markdown(
+        result.data["trunk"], result.data.get("trunk_caption", "The 4-node trunk's 40 mm circle (MuJoCo):")))
 
 
 @table("rti_levers")

@@ -107,6 +107,11 @@ def canonical_plant(plant=None) -> tuple[dict, bool, str]:
 
         args.pop("n_node", None)
         return {"model": {"generator": gen, "args": dataclasses.asdict(LocalTrunkParams(**args))}}, True, name
+    if gen == "sheet":  # a family of every size: the fingerprint leaves out nx and ny
+        from .sheet_family import SheetParams
+
+        args.pop("nx", None), args.pop("ny", None)
+        return {"model": {"generator": gen, "args": dataclasses.asdict(SheetParams(**args))}}, True, name
     if family:
         args.pop("n_node", None)
         return {"model": {"generator": gen, "args": args}}, True, name
@@ -136,7 +141,8 @@ def plant_fingerprint(plant=None) -> PlantStamp:
     """
     canonical, family, name = canonical_plant(plant)
     text = json.dumps(_numbers_as_floats(canonical), sort_keys=True, separators=(",", ":"))
-    return PlantStamp(fingerprint=_sha256(text.encode())[:16], plant=name, family=family)
+    wraps = plant_fingerprint(None).fingerprint if plant is not None and str(plant) == "hil" else None
+    return PlantStamp(fingerprint=_sha256(text.encode())[:16], plant=name, family=family, wraps=wraps)
 
 
 def dataset_plant(meta: dict) -> PlantStamp | None:

@@ -118,14 +118,14 @@ def test_check_plant_passes_a_match_refuses_another_plant_and_warns_when_unknown
     import gnnmpc_lite as gl
 
     model = gl.GNNDynamics.init(gl.chain(3), 2, 0.01, seed=1)
-    trunk, hil = plant_fingerprint(), plant_fingerprint("hil")
+    trunk, asl = plant_fingerprint(), plant_fingerprint(PLANTS / "asl_trunk.json")
     stamped = save_model(tmp_path / "s.npz", model, plant=trunk)
     bare = save_model(tmp_path / "b.npz", model)
     assert check_plant(stamped, trunk) is None
     with pytest.raises(PlantMismatchError, match="was trained on the built-in trunk") as exc:
-        check_plant(stamped, hil)
-    assert trunk.fingerprint in str(exc.value) and hil.fingerprint in str(exc.value) and "--force-plant" in str(exc.value)
-    forced = check_plant(stamped, hil, force=True)
+        check_plant(stamped, asl)
+    assert trunk.fingerprint in str(exc.value) and asl.fingerprint in str(exc.value) and "--force-plant" in str(exc.value)
+    forced = check_plant(stamped, asl, force=True)
     assert forced.startswith("WARNING") and "used anyway" in forced
     unknown = check_plant(bare, trunk)
     assert unknown.startswith("WARNING") and "unknown" in unknown
@@ -139,8 +139,8 @@ def test_a_malformed_stamp_is_refused_by_name(bad):
 
 
 def test_every_shipped_model_records_its_plant():
-    """Metadata only: the two trunk GNNs are left to be stamped with their retraining."""
-    expected = {"asl_trunk_gnn": PLANTS / "asl_trunk.json", "local_trunk_gnn": PLANTS / "local_trunk_30.json",
+    """Metadata only (the predictions are bit-identical to the files before the stamp)."""
+    expected = {"trunk_gnn": None, "trunk_gnn_onestep": None, "sheet_gnn": PLANTS / "sheet_10x10.json", "asl_trunk_gnn": PLANTS / "asl_trunk.json", "local_trunk_gnn": PLANTS / "local_trunk_30.json",
                 "local_trunk_gnn_candidate": PLANTS / "local_trunk_100.json",
                 **{f"hil_{k}": "hil" for k in ("gnn", "mlp", "koopman", "ssm_orth", "ssm_opt")},
                 **{f"trunk_{k}": None for k in ("mlp", "koopman", "ssm_orth", "ssm_opt")}}
@@ -162,3 +162,29 @@ def test_a_baseline_saved_with_its_plant_records_it_and_a_dataset_names_its_plan
     assert dataset_plant({"plant_stamp": dataclasses.asdict(stamp)}) == stamp  # what collect records
     assert dataset_plant({"plant": "TrunkSim()"}) == plant_fingerprint()  # a dataset from before the stamp
     assert dataset_plant({"plant": "robot.json"}) is None and dataset_plant({"plant_stamp": {"x": 1}}) is None
+
+
+def test_the_hil_profile_accepts_a_model_of_the_trunk_it_wraps_with_a_note(tmp_path):
+    """The hil profile wraps the built-in trunk: a model stamped with the built-in trunk runs on it with a note (its
+    actuators and sensing are not in the model), while a model of another plant is still refused."""
+    from gnnmpc_lite.registry import PlantMismatchError, check_plant
+    from gnnmpc_lite.reports import PlantStamp
+    from gnnmpc_lite.sim.fingerprint import plant_fingerprint
+
+    from gnnmpc_lite.data import DEFAULT_MODEL
+
+    hil = plant_fingerprint("hil")
+    assert hil.wraps == plant_fingerprint().fingerprint and hil.fingerprint != hil.wraps
+    note = check_plant(DEFAULT_MODEL, hil)
+    assert note is not None and note.startswith("note:") and "wraps" in note
+    other = PlantStamp(fingerprint="0123456789abcdef", plant="another robot", wraps=hil.wraps)
+    with pytest.raises(PlantMismatchError, match="another robot"):
+        check_plant(DEFAULT_MODEL.with_name("asl_trunk_gnn.npz"), other)
+    assert PlantStamp.from_json(hil.to_json()) == hil
+    assert "wraps" not in plant_fingerprint().to_json()  # stamps without it keep their old form
+
+
+def test_a_sheet_of_any_size_is_one_plant_and_its_shipped_model_matches():
+    a, b = plant_fingerprint(PLANTS / "sheet_10x10.json"), plant_fingerprint(PLANTS / "sheet_32x32.json")
+    assert a.family and a.fingerprint == b.fingerprint != plant_fingerprint().fingerprint
+    assert check_plant(ROOT / "data" / "sheet_gnn.npz", b) is None
