@@ -203,7 +203,7 @@ def main(argv=None) -> int:
     from gnnmpc_lite.baselines.grid import select
     from gnnmpc_lite.comparison import format_table, table_one
     from gnnmpc_lite.io import save_model
-    from gnnmpc_lite.sim.fingerprint import plant_fingerprint
+    from gnnmpc_lite.fingerprint import plant_fingerprint
 
     hil_plant = plant_fingerprint("hil")  # every model records the plant it was trained on
     wanted = [w.strip().lower() for w in (args.only or "").split(",") if w.strip()]

@@ -183,7 +183,7 @@ def train(args, log=print):
     m30 = member_model(model, max(sizes))
     off = sum(sizes[:-1])
     report = stability_report(m30, rest_states(max(sizes)), va.x[..., off:, :], va.u)
-    from gnnmpc_lite.sim.fingerprint import plant_fingerprint
+    from gnnmpc_lite.fingerprint import plant_fingerprint
 
     family = plant_fingerprint(Path(__file__).resolve().parents[1] / "data" / "plants" / "local_trunk_30.json")
     save_model(args.out, m30, report=report, plant=family)  # the generator with default params: every size matches

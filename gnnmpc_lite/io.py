@@ -219,7 +219,7 @@ def save_model(path, model: GNNDynamics, report=None, plant=None) -> Path:
 
 def _stamp(plant) -> PlantStamp:
     if not isinstance(plant, PlantStamp):
-        raise TypeError(f"`plant` must be a PlantStamp (gnnmpc_lite.sim.fingerprint.plant_fingerprint), got "
+        raise TypeError(f"`plant` must be a PlantStamp (gnnmpc_lite.fingerprint.plant_fingerprint), got "
                         f"{type(plant).__name__}")
     return plant
 

@@ -50,7 +50,7 @@ class PlantMismatchError(ValueError):
 
 def check_plant(path, plant, *, force: bool = False) -> str | None:
     """Check that the model file at ``path`` was trained on ``plant`` (a :class:`~gnnmpc_lite.reports.PlantStamp`,
-    e.g. :func:`~gnnmpc_lite.sim.fingerprint.plant_fingerprint` of the CLI's ``--plant``).
+    e.g. :func:`~gnnmpc_lite.fingerprint.plant_fingerprint` of the CLI's ``--plant``).
 
     Returns ``None`` when the recorded fingerprint matches, else a warning to show the user: the file records no
     plant (its plant is unknown), or, with ``force``, it records another one.

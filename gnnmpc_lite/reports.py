@@ -1,6 +1,6 @@
 """Plain records a model file stores as JSON, without pickles: the stability report of a trained model (what
 :func:`~gnnmpc_lite.train.stability.stability_report` computes, :func:`~gnnmpc_lite.io.load_report` reads) and the
-stamp of the plant it was trained on (:func:`~gnnmpc_lite.sim.fingerprint.plant_fingerprint`,
+stamp of the plant it was trained on (:func:`~gnnmpc_lite.fingerprint.plant_fingerprint`,
 :func:`~gnnmpc_lite.io.load_plant_stamp`)."""
 
 from __future__ import annotations
@@ -108,7 +108,7 @@ class PlantStamp:
     ----------
     fingerprint : str
         16 hex digits of the SHA-256 of the plant's canonical description
-        (:func:`~gnnmpc_lite.sim.fingerprint.plant_fingerprint`).
+        (:func:`~gnnmpc_lite.fingerprint.plant_fingerprint`).
     plant : str
         A name for messages (the description file and its ``name``, or the built-in trunk).
     family : bool

@@ -124,7 +124,7 @@ def main(argv=None) -> int:
     p.add_argument("--out", required=True, help="model file to write")
     p.add_argument("--quick", action="store_true", help="first grid point only (smoke test)")
     args = p.parse_args(argv)
-    from ..sim.fingerprint import dataset_plant
+    from ..fingerprint import dataset_plant
 
     ds = load_dataset(args.data)
     model = select(args.kind, ds, log=lambda s: print(s, file=sys.stderr, flush=True), quick=args.quick)

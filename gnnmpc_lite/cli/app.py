@@ -163,7 +163,7 @@ DESCRIPTIONS = {
               "or an earlier `report --data`), with the data and time it was computed on. With --data: computed, "
               "printed, and stored in the model file (atomically) unless --no-store or the file is a shipped one in "
               "data/ (nothing is written there without --force). --stamp-plant P records the plant a model of any "
-              "kind was trained on (its fingerprint, gnnmpc_lite.sim.fingerprint), which track, evaluate and report "
+              "kind was trained on (its fingerprint, gnnmpc_lite.fingerprint), which track, evaluate and report "
               "check.",
     "plant": "What a plant is (its nodes, inputs, input bounds, period and fingerprint, which `train` records in a "
              "model and `track`, `evaluate` and `report` check) and how far its end effector reaches with its input "

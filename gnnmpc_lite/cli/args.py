@@ -78,20 +78,20 @@ def plant_for_structure(args):
 
 
 FORCE_PLANT_HELP = ("use a model file that records another plant than this one (a loud warning; default: refused, "
-                    "see gnnmpc_lite.sim.fingerprint)")
+                    "see gnnmpc_lite.fingerprint)")
 
 
 def plant_stamp(args):
     """The :class:`~gnnmpc_lite.reports.PlantStamp` of ``--plant`` (the built-in trunk without one; a family
     generator's fingerprint leaves out ``--nodes``)."""
-    from ..sim.fingerprint import plant_fingerprint
+    from ..fingerprint import plant_fingerprint
 
     return plant_fingerprint(getattr(args, "plant", None))
 
 
 def data_plant_stamp(ds):
-    """The plant a dataset was collected on (:func:`gnnmpc_lite.sim.fingerprint.dataset_plant`), or ``None``."""
-    from ..sim.fingerprint import dataset_plant
+    """The plant a dataset was collected on (:func:`gnnmpc_lite.fingerprint.dataset_plant`), or ``None``."""
+    from ..fingerprint import dataset_plant
 
     return dataset_plant(ds.meta)
 

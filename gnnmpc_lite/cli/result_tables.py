@@ -297,3 +297,62 @@ def hil_ablation(result) -> str:
     """One effect of the ``hil`` profile off at a time: each model's mean error and its change."""
     return (provenance_line(result.provenance, result.path, ". Mean EE error, mm (change against the full profile)")
             + "\n\n" + ablation_markdown(result.data["results"]))
+
+
+# --- tracking on the 4-node trunk (benchmarks/tracking.py, benchmarks/baselines.py) -----------------------------
+
+TRACKING_CASES = {"circle": "circle, radius 40 mm, period 10 s", "figure8": "figure-eight 80 x 40 mm, period 10 s",
+                  "circle, flat reference": "circle, flat reference",
+                  "figure8, flat reference": "figure-eight, flat reference",
+                  "circle + noise 0.5 mm": "circle + measurement noise 0.5 mm",
+                  "figure8 + noise 0.5 mm": "figure-eight + noise 0.5 mm",
+                  "circle + delay 1 step": "circle + 1 step actuation delay",
+                  "figure8 + delay 1 step": "figure-eight + 1 step delay",
+                  "circle + payload +50%": "circle + tip payload +50 %",
+                  "figure8 + payload +50%": "figure-eight + payload +50 %"}
+
+
+@table("tracking_cases")
+def tracking_cases(result) -> str:
+    """``benchmarks.tracking --json`` cases beside the stored ``before`` figures: mean (bold), horizontal and max
+    error, the previous default's mean / max, the step's thread CPU median and the QP failures."""
+    cases, before = result.data["cases"], result.data["before"]["cases"]
+    out = [provenance_line(result.provenance, result.path), "",
+           "| case | mean error [mm] | horizontal [mm] | max [mm] | before: mean / max [mm] | step CPU median [ms] "
+           "| QP failures |", "| --- | --- | --- | --- | --- | --- | --- |"]
+    for name, c in cases.items():
+        b = before[name]
+        out.append(f"| {TRACKING_CASES.get(name, name)} | **{c['mean_error_mm']:.3f}** | {c['mean_xy_error_mm']:.3f} | "
+                   f"{c['max_error_mm']:.2f} | {b['mean_error_mm']:.2f} / {b['max_error_mm']:.2f} | "
+                   f"{c['cpu_median_ms']:.2f} | {c['qp_failures']} |")
+    return "\n".join(out)
+
+
+@table("baselines_closed_loop")
+def baselines_closed_loop(result) -> str:
+    """``benchmarks.baselines --json``: per model its open-loop error, the circle and the figure-eight (mean / xy /
+    max, the best mean in bold), the step's median and larger p95 over both shapes, thread CPU, QP failures, weights."""
+    models = result.data["models"]
+    best = {shape: min(m[shape]["mean_error_mm"] for m in models.values()) for shape in ("circle", "figure8")}
+    names = {"Koopman": "Koopman (condensed once)", "SSM (orthogonal projection)": "SSM, orthogonal",
+             "SSM (optimal projection)": "SSM, optimal"}
+    out = [provenance_line(result.provenance, result.path), "",
+           "| model | open loop [mm] | circle mean / xy / max [mm] | figure-eight mean / xy / max [mm] | step median / "
+           "p95 [ms] | step CPU [ms] | QP failures | weights (q_pos, rate) |",
+           "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+
+    def shape_cell(m, shape):
+        s = m[shape]
+        mean = f"{s['mean_error_mm']:.2f}"
+        mean = f"**{mean}**" if s["mean_error_mm"] == best[shape] else mean
+        return f"{mean} / {s['mean_xy_error_mm']:.2f} / {s['max_error_mm']:.2f}"
+
+    for name, m in models.items():
+        c, f = m["circle"], m["figure8"]
+        t = m["tuning"]
+        out.append(f"| {names.get(name, name)} | {m['open_loop_mm']:.2f} | {shape_cell(m, 'circle')} | "
+                   f"{shape_cell(m, 'figure8')} | {(c['step_time_median_ms'] + f['step_time_median_ms']) / 2:.1f} / "
+                   f"{max(c['step_time_p95_ms'], f['step_time_p95_ms']):.1f} | "
+                   f"{(c['cpu_median_ms'] + f['cpu_median_ms']) / 2:.1f} | {c['qp_failures'] + f['qp_failures']} | "
+                   f"{t['q_pos']:.0e}, {t['rate']:g} |".replace("e+04", "e4").replace("e+03", "e3"))
+    return "\n".join(out)

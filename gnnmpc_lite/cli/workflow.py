@@ -284,7 +284,7 @@ def cmd_report(args) -> int:
 def _stamp_plant(args, path) -> int:
     """``report MODEL --stamp-plant P``: record ``P``'s fingerprint in a model file of any kind (metadata only)."""
     from ..io import load_plant_stamp, update_model_file
-    from ..sim.fingerprint import plant_fingerprint
+    from ..fingerprint import plant_fingerprint
 
     spec = None if str(args.stamp_plant) == "builtin" else args.stamp_plant
     others = [name for name in ("data", "plant", "plot") if getattr(args, name, None) is not None]

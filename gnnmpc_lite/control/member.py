@@ -29,7 +29,8 @@ import numpy as np
 from ..ocp import NodeConstraint
 from .controller import SQPRTIController
 from .options import EXACT, Hooks, RTIOptions
-from .tracking import PLAIN_TUNING, make_reference, trunk_ocp, warm_solver
+from .tracking import make_reference
+from .trunk_mpc import PLAIN_TUNING, trunk_ocp, warm_solver
 
 __all__ = ["BOX_HALF", "Q_VEL_TOTAL", "RADIUS_FRACTION", "member_controller", "member_lift", "member_radius",
            "member_reference", "reference_size"]

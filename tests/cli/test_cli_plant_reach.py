@@ -19,7 +19,7 @@ def _figures(out: str) -> tuple:
 
 
 def test_plant_prints_the_reach_measure_reach_finds_and_limit_changes_it(capsys):
-    from gnnmpc_lite.sim.fingerprint import plant_fingerprint
+    from gnnmpc_lite.fingerprint import plant_fingerprint
     from gnnmpc_lite.sim.trunk import TrunkSim
     from gnnmpc_lite.sim.workspace import measure_reach
 

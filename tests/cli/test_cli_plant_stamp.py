@@ -10,7 +10,7 @@ import pytest
 
 from gnnmpc_lite.cli import main
 from gnnmpc_lite.io import load_plant_stamp
-from gnnmpc_lite.sim.fingerprint import plant_fingerprint
+from gnnmpc_lite.fingerprint import plant_fingerprint
 
 pytest.importorskip("mujoco", reason="the plants need the `sim` extra (mujoco)")
 

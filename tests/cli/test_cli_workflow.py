@@ -40,7 +40,7 @@ def test_train_init_continues_report_stores_and_evaluate_shows_paper_only_for_th
     assert main(["collect", "--out", str(data), "--n-traj", "2", "--seconds", "1", "--seed", "3"]) == 0
     assert main(["train", "--data", str(data), "--out", str(first), "--epochs", "2"]) == 0
     from gnnmpc_lite.io import load_plant_stamp
-    from gnnmpc_lite.sim.fingerprint import plant_fingerprint
+    from gnnmpc_lite.fingerprint import plant_fingerprint
 
     assert load_dataset(data).meta["plant_stamp"]["fingerprint"] == plant_fingerprint().fingerprint
     assert load_plant_stamp(first) == plant_fingerprint()  # collect recorded the plant, train copied it

@@ -27,7 +27,7 @@ import hashlib
 import json
 from pathlib import Path
 
-from ..reports import PlantStamp
+from .reports import PlantStamp
 
 __all__ = ["FAMILY_GENERATORS", "canonical_plant", "dataset_plant", "plant_fingerprint"]
 
@@ -54,7 +54,7 @@ def _sha256(data: bytes) -> str:
 
 
 def _trunk(args: dict, n_node) -> dict:
-    from .mjcf import TrunkParams
+    from .sim.mjcf import TrunkParams
 
     args = dict(args)
     if isinstance(args.get("segment_ends"), list):
@@ -64,8 +64,8 @@ def _trunk(args: dict, n_node) -> dict:
 
 def _files(file: Path) -> dict:
     """``{name: sha256}`` of an MJCF file and the ``<include>`` files it names, resolved next to it."""
-    from .description import mjcf_includes
-    from .plant_schema import read_text
+    from .sim.description import mjcf_includes
+    from .sim.plant_schema import read_text
 
     out = {"": _sha256(file.read_bytes())}
     if file.suffix == ".mjb":
@@ -88,12 +88,12 @@ def canonical_plant(plant=None) -> tuple[dict, bool, str]:
     if plant is None:
         return {"model": _trunk({}, 4)}, False, "the built-in trunk (TrunkSim())"
     if str(plant) == "hil":
-        from ..hardware.profile import HILProfile
-        from .mjcf import TrunkParams
+        from .hardware.profile import HILProfile
+        from .sim.mjcf import TrunkParams
 
         return ({"hil": dataclasses.asdict(HILProfile()), "trunk": dataclasses.asdict(TrunkParams())}, False,
                 "hil (the hardware-like trunk)")
-    from .description import plant_description
+    from .sim.description import plant_description
 
     desc = plant_description(plant)
     model = desc["model"]
@@ -103,12 +103,12 @@ def canonical_plant(plant=None) -> tuple[dict, bool, str]:
     if gen == "trunk":
         return {"model": _trunk(args, desc.get("n_node", 4))}, False, name
     if gen == "local_trunk":
-        from .local_family import LocalTrunkParams
+        from .sim.local_family import LocalTrunkParams
 
         args.pop("n_node", None)
         return {"model": {"generator": gen, "args": dataclasses.asdict(LocalTrunkParams(**args))}}, True, name
     if gen == "sheet":  # a family of every size: the fingerprint leaves out nx and ny
-        from .sheet_family import SheetParams
+        from .sim.sheet_family import SheetParams
 
         args.pop("nx", None), args.pop("ny", None)
         return {"model": {"generator": gen, "args": dataclasses.asdict(SheetParams(**args))}}, True, name
@@ -116,7 +116,7 @@ def canonical_plant(plant=None) -> tuple[dict, bool, str]:
         args.pop("n_node", None)
         return {"model": {"generator": gen, "args": args}}, True, name
     if gen == "asl_trunk":
-        from .asl import asl_trunk_mjcf
+        from .sim.asl import asl_trunk_mjcf
 
         source = {"generator": gen, "mjcf_sha256": _sha256(asl_trunk_mjcf(**args).encode())}
     else:

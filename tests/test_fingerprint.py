@@ -12,9 +12,9 @@ import pytest
 from gnnmpc_lite.io import load_plant_stamp, load_report, save_model, update_model_file
 from gnnmpc_lite.registry import PlantMismatchError, check_plant
 from gnnmpc_lite.reports import PlantStamp, StabilityReport
-from gnnmpc_lite.sim.fingerprint import plant_fingerprint
+from gnnmpc_lite.fingerprint import plant_fingerprint
 
-ROOT = Path(__file__).resolve().parents[2]
+ROOT = Path(__file__).resolve().parents[1]
 PLANTS = ROOT / "data" / "plants"
 
 
@@ -151,7 +151,7 @@ def test_every_shipped_model_records_its_plant():
 
 def test_a_baseline_saved_with_its_plant_records_it_and_a_dataset_names_its_plant(tmp_path):
     from gnnmpc_lite.baselines.files import load_baseline, save_baseline
-    from gnnmpc_lite.sim.fingerprint import dataset_plant
+    from gnnmpc_lite.fingerprint import dataset_plant
 
     model = load_baseline(ROOT / "data" / "trunk_ssm_orth.npz", "ssm")
     path = save_baseline(tmp_path / "s.npz", model, plant=plant_fingerprint("hil"))
@@ -169,7 +169,7 @@ def test_the_hil_profile_accepts_a_model_of_the_trunk_it_wraps_with_a_note(tmp_p
     actuators and sensing are not in the model), while a model of another plant is still refused."""
     from gnnmpc_lite.registry import PlantMismatchError, check_plant
     from gnnmpc_lite.reports import PlantStamp
-    from gnnmpc_lite.sim.fingerprint import plant_fingerprint
+    from gnnmpc_lite.fingerprint import plant_fingerprint
 
     from gnnmpc_lite.data import DEFAULT_MODEL
 
