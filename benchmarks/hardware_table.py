@@ -73,16 +73,17 @@ def profile_plant(seed, profile=None):
     return hil_profile(profile, seed=seed)[0]
 
 
-def collect_data(path, n_traj, seconds, seed, log, kind="mixed"):
-    """``gnnmpc-lite collect --plant hil --kind KIND`` (the same call), resumable."""
+def collect_data(path, n_traj, seconds, seed, log, kind="mixed", profile=None):
+    """``gnnmpc-lite collect --plant hil --kind KIND`` (the same call; ``profile``: default the documented one),
+    resumable."""
     from gnnmpc_lite.data import collect
     from gnnmpc_lite.sim.excitation import excitation_signal
 
-    plant = profile_plant(seed)
+    plant = profile_plant(seed, profile)
     signal = excitation_signal(kind, plant.dt, plant.u_min, plant.u_max)
     t0 = time.perf_counter()
     ds = collect(plant, signal, path, n_traj=n_traj, steps=int(round(seconds / plant.dt)), seed=seed,
-                 meta={"kind": kind, "plant": "hil"},
+                 meta={"kind": kind, "plant": "hil", **({"profile": json.dumps(profile.changes())} if profile else {})},
                  progress=lambda d, n, eta: log(f"  collect {path.name}: {d}/{n} ({time.perf_counter() - t0:.0f} s)"))
     plant.close()
     return ds
@@ -135,6 +136,14 @@ def run(model, shape, seconds, tuning, offset_free, radius_mm, period, seed, pla
     return s, res
 
 
+def work_folder(work: Path, profile) -> Path:
+    """Where a profile's stages are cached: ``work`` itself for the documented profile, else a folder named by the
+    profile's plant fingerprint (``work/profile_<16 hex>``), so runs on different profiles never share a cache."""
+    from gnnmpc_lite.fingerprint import plant_fingerprint
+
+    return work if not profile.changes() else work / f"profile_{plant_fingerprint(profile).fingerprint}"
+
+
 def save_result(path, rec) -> None:
     """One model's record as JSON, with the end-effector paths and plans of its runs (for the figure)."""
     out = {k: v for k, v in rec.items() if k != "runs"}
@@ -170,6 +179,10 @@ def main(argv=None) -> int:
     parser.add_argument("--tune-seconds", type=float, default=3.0, help="seconds of each tuning run")
     parser.add_argument("--only", default=None, help="only the models whose label contains one of these comma-separated texts (their runs are cached; "
                              "default: every model, and the table)")
+    parser.add_argument("--profile", type=Path, default=None, metavar="FILE",
+                        help="a JSON object of HILProfile fields replacing the documented profile's (e.g. "
+                             "{\"sheath_friction_n\": 0.5, \"tendon_slack_mm\": 1.0}); its runs are cached in a "
+                             "folder of --work named by the profile's fingerprint (default: the documented profile)")
     parser.add_argument("--quick", action="store_true", help="smoke run (see the module docstring)")
     parser.add_argument("--assemble", action="store_true",
                         help="only the table, JSON and figure from the models whose runs are cached (default: run "
@@ -184,28 +197,33 @@ def main(argv=None) -> int:
     if args.plot is not None:
         check_output_path(args.plot, plot=True, force=True)
     log = lambda s: print(s, flush=True)  # noqa: E731
+    from gnnmpc_lite.fingerprint import plant_fingerprint
+    from gnnmpc_lite.hardware.profile import HILProfile, load_profile
+
+    profile = load_profile(args.profile) if args.profile is not None else HILProfile()  # checked before any work
+    hil_plant = plant_fingerprint(profile)  # every model records the plant it was trained on
     if args.quick:
         args.n_traj, args.traj_seconds, args.epochs, args.seconds, args.tune_seconds = 6, 4.0, 3, 3.0, 0.0
         args.work = args.work / "quick"
+    args.work = work_folder(args.work, profile)
     args.work.mkdir(parents=True, exist_ok=True)
+    if profile.changes():
+        write_atomic(args.work / "profile.json", json.dumps(profile.changes(), indent=2) + "\n")
     with blas_threads(1):
         gflops = dgemm_gflops()
     log(f"dgemm {gflops:.1f} GFLOP/s (one thread)")
     from gnnmpc_lite.data import load_dataset
-    from gnnmpc_lite.hardware.profile import HILProfile
 
     train_path, eval_path = args.work / "hil_train.npz", args.work / "hil_eval.npz"
     with blas_threads(1):
         for path, n, seed in ((train_path, args.n_traj, TRAIN_SEED), (eval_path, 2 if args.quick else 4, EVAL_SEED)):
             kind = args.excitation if path == train_path else "mixed"  # one held-out set for every excitation
-            collect_data(path, n, args.traj_seconds, seed, log, kind)
+            collect_data(path, n, args.traj_seconds, seed, log, kind, profile)
     ds = load_dataset(train_path)
     from gnnmpc_lite.baselines.grid import select
     from gnnmpc_lite.comparison import format_table, table_one
     from gnnmpc_lite.io import save_model
-    from gnnmpc_lite.fingerprint import plant_fingerprint
 
-    hil_plant = plant_fingerprint("hil")  # every model records the plant it was trained on
     wanted = [w.strip().lower() for w in (args.only or "").split(",") if w.strip()]
     kinds = [(lab, k) for lab, k in KINDS if not wanted or any(w in lab.lower() for w in wanted)]
     paths, grids = {}, {}
@@ -247,7 +265,8 @@ def main(argv=None) -> int:
         if args.tune_seconds > 0:
             scores = []
             for tuning in TUNING_GRID:
-                s, _ = run(model, "circle", args.tune_seconds, tuning, False, 30.0, 8.0, RUN_SEED + 1, plan_every=0)
+                s, _ = run(model, "circle", args.tune_seconds, tuning, False, 30.0, 8.0, RUN_SEED + 1, plan_every=0,
+                           profile=profile)
                 scores.append(s["mean_error_mm"] if s["max_error_mm"] < 40 else np.inf)
                 rec["grid"].append({"tuning": tuning, "mean_error_mm": s["mean_error_mm"]})
                 log(f"  {label} tuning {tuning}: {s['mean_error_mm']:.2f} mm")
@@ -256,7 +275,7 @@ def main(argv=None) -> int:
         for shape in ("circle", "figure8"):
             for of in (False, True):
                 key = f"{shape}{' offset-free' if of else ''}"
-                s, res = run(model, shape, args.seconds, best, of, 40.0, 10.0, RUN_SEED)
+                s, res = run(model, shape, args.seconds, best, of, 40.0, 10.0, RUN_SEED, profile=profile)
                 rec[key], rec["runs"][key] = s, res
                 log(f"  {label:<15} {key:<22} mean {s['mean_error_mm']:6.2f}  max {s['max_error_mm']:6.2f} mm  cpu "
                     f"median {s['cpu_median_ms']:6.2f} p95 {s['cpu_p95_ms']:6.2f} ms  QP fails {s['qp_failures']}")
@@ -277,7 +296,7 @@ def main(argv=None) -> int:
                      f"{med:>10.2f} / {p95:<6.2f}{fails:>7}")
     log("Table II (hardware-like profile)\n" + "\n".join(lines))
     summary = {"dgemm_gflops": gflops, "seeds": {"train": TRAIN_SEED, "eval": EVAL_SEED, "runs": RUN_SEED},
-               "profile": dataclasses.asdict(HILProfile()), "n_traj": args.n_traj, "traj_seconds": args.traj_seconds,
+               "profile": dataclasses.asdict(profile), "profile_changes": profile.changes(), "n_traj": args.n_traj, "traj_seconds": args.traj_seconds,
                "excitation": args.excitation,
                "gnn_epochs": args.epochs, "seconds": args.seconds, "tuning_grid": TUNING_GRID, "gnn_grid": GNN_GRID,
                "paper": PAPER, "ssm_encoder_difference": ssm_diff, "models": {}, "improvement_pct": {}}

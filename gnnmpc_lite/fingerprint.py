@@ -87,12 +87,15 @@ def canonical_plant(plant=None) -> tuple[dict, bool, str]:
     a plant description JSON (module docstring). The description is validated as :func:`load_plant` does."""
     if plant is None:
         return {"model": _trunk({}, 4)}, False, "the built-in trunk (TrunkSim())"
-    if str(plant) == "hil":
-        from .hardware.profile import HILProfile
+    from .hardware.profile import HILProfile
+
+    if str(plant) == "hil" or isinstance(plant, HILProfile):
         from .sim.mjcf import TrunkParams
 
-        return ({"hil": dataclasses.asdict(HILProfile()), "trunk": dataclasses.asdict(TrunkParams())}, False,
-                "hil (the hardware-like trunk)")
+        profile = plant if isinstance(plant, HILProfile) else HILProfile()
+        changes = profile.changes()
+        name = "hil (the hardware-like trunk)" + (f" with {changes}" if changes else "")
+        return {"hil": dataclasses.asdict(profile), "trunk": dataclasses.asdict(TrunkParams())}, False, name
     from .sim.description import plant_description
 
     desc = plant_description(plant)
@@ -131,7 +134,8 @@ def canonical_plant(plant=None) -> tuple[dict, bool, str]:
 
 
 def plant_fingerprint(plant=None) -> PlantStamp:
-    """The :class:`~gnnmpc_lite.reports.PlantStamp` of ``plant`` (``None``: the built-in trunk; ``"hil"``; or a plant
+    """The :class:`~gnnmpc_lite.reports.PlantStamp` of ``plant`` (``None``: the built-in trunk; ``"hil"`` or a
+    :class:`~gnnmpc_lite.hardware.profile.HILProfile`, the hardware-like trunk with that profile; or a plant
     description path): its fingerprint (module docstring), its name and whether it is a family.
 
     Examples
@@ -141,7 +145,10 @@ def plant_fingerprint(plant=None) -> PlantStamp:
     """
     canonical, family, name = canonical_plant(plant)
     text = json.dumps(_numbers_as_floats(canonical), sort_keys=True, separators=(",", ":"))
-    wraps = plant_fingerprint(None).fingerprint if plant is not None and str(plant) == "hil" else None
+    from .hardware.profile import HILProfile
+
+    hil = plant is not None and (isinstance(plant, HILProfile) or str(plant) == "hil")
+    wraps = plant_fingerprint(None).fingerprint if hil else None
     return PlantStamp(fingerprint=_sha256(text.encode())[:16], plant=name, family=family, wraps=wraps)
 
 

@@ -42,7 +42,7 @@ from .mocap import OutlierGate, ProfileMocap
 from .robot import DEFAULT_LIMITS_DEG, TrunkRobot
 from .transmission import slack_split
 
-__all__ = ["HILProfile", "IDEAL", "ProfilePlant", "hil_profile"]
+__all__ = ["HILProfile", "IDEAL", "ProfilePlant", "hil_profile", "load_profile"]
 
 
 @dataclass(frozen=True)
@@ -120,6 +120,41 @@ class HILProfile:
     def replace(self, **changes) -> "HILProfile":
         """A copy with ``changes``."""
         return dataclasses.replace(self, **changes)
+
+    def changes(self) -> dict:
+        """The fields that differ from the documented profile ``HILProfile()`` (``{}`` for it)."""
+        base = HILProfile()
+        return {f.name: getattr(self, f.name) for f in dataclasses.fields(self)
+                if getattr(self, f.name) != getattr(base, f.name)}
+
+
+def load_profile(path) -> HILProfile:
+    """The profile a JSON file describes: an object of :class:`HILProfile` fields, each replacing the documented
+    default (``{"sheath_friction_n": 0.5}``; ``"inf"`` or ``Infinity`` for an unlimited speed or gate).
+
+    Raises
+    ------
+    ValueError
+        The file is not a JSON object, names a field :class:`HILProfile` does not have, or gives a value the field
+        refuses (the field's own check).
+    """
+    import json
+    from pathlib import Path
+
+    if not Path(path).is_file():
+        raise FileNotFoundError(f"profile file not found: {path} (a JSON object of HILProfile fields)")
+    try:
+        d = json.loads(Path(path).read_text())
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{path}: not JSON ({exc}); expected an object of HILProfile fields") from exc
+    if not isinstance(d, dict):
+        raise ValueError(f"{path}: expected a JSON object of HILProfile fields, got {type(d).__name__}")
+    names = [f.name for f in dataclasses.fields(HILProfile)]
+    unknown = sorted(set(d) - set(names))
+    if unknown:
+        raise ValueError(f"{path}: unknown HILProfile field(s) {unknown}; the fields are {names}")
+    d = {k: float(v) if v == "inf" else v for k, v in d.items()}
+    return HILProfile(**d)
 
 
 #: Every effect off: the chain of ``hil_trunk`` with ideal servos, rigid spools, exact mocap at the control rate.

@@ -327,3 +327,37 @@ def test_the_gate_is_reset_with_the_plant():
     assert gate.predict(bridge.time) is not None  # a track
     robot.on_reset(0)  # what the robot calls on reset(): the simulator, the spools and the gate start afresh
     assert gate.predict(bridge.time) is None
+
+
+def test_a_profile_file_replaces_fields_by_name_and_keys_its_own_cache(tmp_path):
+    """``bench hardware_table --profile FILE``: the file's fields replace the documented profile's, an unknown
+    field or a refused value is named, and the profile gets its own plant fingerprint and cache folder (the
+    documented profile keeps the plain ``--work`` folder and the ``hil`` fingerprint)."""
+    import json
+
+    from benchmarks.hardware_table import work_folder
+    from gnnmpc_lite.fingerprint import plant_fingerprint
+    from gnnmpc_lite.hardware.profile import HILProfile, load_profile
+
+    f = tmp_path / "p.json"
+    f.write_text(json.dumps({"sheath_friction_n": 0.5, "servo_max_rpm": "inf", "tip_force": [0, 0, 0.1]}))
+    prof = load_profile(f)
+    assert prof.sheath_friction_n == 0.5 and prof.servo_max_rpm == float("inf") and prof.tip_force == (0, 0, 0.1)
+    assert set(prof.changes()) == {"sheath_friction_n", "servo_max_rpm", "tip_force"} and HILProfile().changes() == {}
+    assert plant_fingerprint(HILProfile()) == plant_fingerprint("hil")
+    other = plant_fingerprint(prof)
+    assert other.fingerprint != plant_fingerprint("hil").fingerprint and other.wraps == plant_fingerprint().fingerprint
+    assert work_folder(tmp_path, HILProfile()) == tmp_path
+    assert work_folder(tmp_path, prof) == tmp_path / f"profile_{other.fingerprint}" != work_folder(
+        tmp_path, prof.replace(sheath_friction_n=0.6))
+    f.write_text(json.dumps({"sheath_friction": 0.5}))
+    with pytest.raises(ValueError, match="unknown HILProfile field.*sheath_friction"):
+        load_profile(f)
+    f.write_text(json.dumps({"backlash_deg": -1}))
+    with pytest.raises(ValueError, match="backlash_deg must be a number >= 0"):
+        load_profile(f)
+    f.write_text("[1, 2]")
+    with pytest.raises(ValueError, match="JSON object"):
+        load_profile(f)
+    with pytest.raises(FileNotFoundError, match="profile file not found"):
+        load_profile(tmp_path / "missing.json")
