@@ -29,6 +29,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import os
 import time
 from pathlib import Path
 
@@ -89,26 +90,53 @@ def collect_data(path, n_traj, seconds, seed, log, kind="mixed", profile=None):
     return ds
 
 
-def train_gnn(ds, epochs, quick, log):
-    """The GNN by :data:`GNN_GRID` on the baselines' split and score."""
+def train_gnn_point(i, train_path, epochs, out, plant, log=print):
+    """Grid point ``i`` of :data:`GNN_GRID` on the baselines' split of the dataset at ``train_path``: trained, saved
+    to ``out`` (stamped with ``plant``) and scored; returns its row (the grid point and ``val_rmse_mm``). A module
+    function of plain arguments, so a worker process runs it as the main one does (the same seeds, one BLAS
+    thread: the same bits)."""
     from gnnmpc_lite import GNNConfig, GNNDynamics, TrainConfig, fit
     from gnnmpc_lite.baselines.grid import split, val_score
-    from gnnmpc_lite.data import one_step_samples
+    from gnnmpc_lite.data import load_dataset, one_step_samples
     from gnnmpc_lite.gnn.graph import chain
+    from gnnmpc_lite.io import save_model
 
-    train, val = split(ds)
-    x, u, y = one_step_samples(train)
-    best, rows = (np.inf, None, None), []
-    for params in GNN_GRID[:1] if quick else GNN_GRID:
+    params = GNN_GRID[i]
+    with blas_threads(1):
+        ds = load_dataset(train_path)
+        train, val = split(ds)
+        x, u, y = one_step_samples(train)
         model = GNNDynamics.init(chain(x.shape[1]), u.shape[1], ds.dt, GNNConfig(**params), seed=0)
         t0 = time.perf_counter()
-        fit(model, x, u, y, config=TrainConfig(epochs=epochs, seed=0), val=one_step_samples(val))
+        fit(model, x, u, y, config=TrainConfig(epochs=epochs, seed=0), val=one_step_samples(val), progress=False)
         score = val_score(model, val)
-        rows.append({**{k: list(v) if isinstance(v, tuple) else v for k, v in params.items()}, "val_rmse_mm": score})
-        log(f"  gnn {params or 'default'}: validation RMSE {score:.3f} mm ({time.perf_counter() - t0:.0f} s)")
-        if score < best[0]:
-            best = (score, params, model)
-    return best[2], rows
+    save_model(out, model, plant=plant)
+    log(f"  gnn {params or 'default'}: validation RMSE {score:.3f} mm ({time.perf_counter() - t0:.0f} s)")
+    return {**{k: list(v) if isinstance(v, tuple) else v for k, v in params.items()}, "val_rmse_mm": score}
+
+
+def train_baseline(kind, train_path, quick, out, plant, log=print):
+    """The baseline ``kind`` selected by its grid (:func:`gnnmpc_lite.baselines.grid.select`) on the dataset at
+    ``train_path``, saved to ``out`` stamped with ``plant``; a module function for the worker processes."""
+    from gnnmpc_lite.baselines.grid import select
+    from gnnmpc_lite.data import load_dataset
+
+    with blas_threads(1):
+        model = select(kind, load_dataset(train_path), log=lambda s: log(f"  {kind}: {s}"), quick=quick)
+    save_baseline(out, model, plant=plant)
+    return None
+
+
+def run_tasks(tasks, jobs: int):
+    """``[fn(*args) for fn, args in tasks]``, in ``jobs`` worker processes when ``jobs > 1`` (the standard library's
+    process pool; every task a module function of plain arguments, so each result is the one a serial run gives)."""
+    if jobs <= 1 or len(tasks) <= 1:
+        return [fn(*args) for fn, args in tasks]
+    from concurrent.futures import ProcessPoolExecutor
+
+    with ProcessPoolExecutor(max_workers=min(jobs, len(tasks))) as pool:
+        futures = [pool.submit(fn, *args) for fn, args in tasks]
+        return [f.result() for f in futures]
 
 
 def run(model, shape, seconds, tuning, offset_free, radius_mm, period, seed, plan_every=20, profile=None):
@@ -183,6 +211,10 @@ def main(argv=None) -> int:
                         help="a JSON object of HILProfile fields replacing the documented profile's (e.g. "
                              "{\"sheath_friction_n\": 0.5, \"tendon_slack_mm\": 1.0}); its runs are cached in a "
                              "folder of --work named by the profile's fingerprint (default: the documented profile)")
+    parser.add_argument("--jobs", type=int, default=os.cpu_count() or 1,
+                        help="worker processes for the training stage: the GNN's grid points and the baselines train "
+                             "in parallel, each on one BLAS thread, with the results of a serial run (default: the "
+                             "number of cores)")
     parser.add_argument("--quick", action="store_true", help="smoke run (see the module docstring)")
     parser.add_argument("--assemble", action="store_true",
                         help="only the table, JSON and figure from the models whose runs are cached (default: run "
@@ -190,6 +222,8 @@ def main(argv=None) -> int:
     parser.add_argument("--json", type=Path, default=None, help="write every figure here (default: printed only)")
     parser.add_argument("--plot", type=Path, default=None, help="write the tracking figure (PNG) here (default: no figure)")
     args = parser.parse_args(argv)
+    if args.jobs < 1:
+        raise ValueError(f"`--jobs` must be a number of processes >= 1, got {args.jobs}")
     from gnnmpc_lite.cli.outputs import SUMMARY_JSON, check_output_path
 
     if args.json is not None:
@@ -212,34 +246,42 @@ def main(argv=None) -> int:
     with blas_threads(1):
         gflops = dgemm_gflops()
     log(f"dgemm {gflops:.1f} GFLOP/s (one thread)")
-    from gnnmpc_lite.data import load_dataset
 
     train_path, eval_path = args.work / "hil_train.npz", args.work / "hil_eval.npz"
     with blas_threads(1):
         for path, n, seed in ((train_path, args.n_traj, TRAIN_SEED), (eval_path, 2 if args.quick else 4, EVAL_SEED)):
             kind = args.excitation if path == train_path else "mixed"  # one held-out set for every excitation
             collect_data(path, n, args.traj_seconds, seed, log, kind, profile)
-    ds = load_dataset(train_path)
-    from gnnmpc_lite.baselines.grid import select
     from gnnmpc_lite.comparison import format_table, table_one
     from gnnmpc_lite.io import save_model
 
     wanted = [w.strip().lower() for w in (args.only or "").split(",") if w.strip()]
     kinds = [(lab, k) for lab, k in KINDS if not wanted or any(w in lab.lower() for w in wanted)]
     paths, grids = {}, {}
+    points = range(1 if args.quick else len(GNN_GRID))
+    tasks, owners = [], []  # the grid points and the models, one process each (--jobs)
     for label, kind in kinds:
-        path = args.work / f"hil_{kind}.npz"
-        paths[label] = path
-        if path.is_file():
+        paths[label] = args.work / f"hil_{kind}.npz"
+        if paths[label].is_file():
             continue
-        log(f"{label}: grid search and training")
-        with blas_threads(1):
-            if kind == "gnn":
-                model, grids[label] = train_gnn(ds, args.epochs, args.quick, log)
-                save_model(path, model, plant=hil_plant)
-            else:
-                model = select(kind, ds, log=lambda s: log("  " + s), quick=args.quick)
-                save_baseline(path, model, plant=hil_plant)
+        if kind == "gnn":
+            for i in points:
+                point = args.work / f"hil_gnn_point{i}.npz"
+                tasks.append((train_gnn_point, (i, train_path, args.epochs, point, hil_plant)))
+                owners.append((label, point))
+        else:
+            tasks.append((train_baseline, (kind, train_path, args.quick, paths[label], hil_plant)))
+            owners.append((label, None))
+    if tasks:
+        log(f"training {len(tasks)} grid points and models in {min(args.jobs, len(tasks))} process(es)")
+    rows = run_tasks(tasks, args.jobs)
+    gnn_rows = [(row, point) for (label, point), row in zip(owners, rows) if point is not None]
+    if gnn_rows:  # the GNN: the grid point with the lowest validation RMSE
+        grids["GNN"] = [row for row, _ in gnn_rows]
+        best = min(gnn_rows, key=lambda rp: rp[0]["val_rmse_mm"])[1]
+        from gnnmpc_lite.io import load_model
+
+        save_model(paths["GNN"], load_model(best), plant=hil_plant)
     table = table_one([paths[lab] for lab, _ in kinds], eval_path)
     log("Table I on the profile's held-out trajectories (open loop, 1 s, end effector)\n" + format_table(table))
     orth, opt = paths.get("SSM-orthogonal"), paths.get("SSM-optimal")

@@ -361,3 +361,26 @@ def test_a_profile_file_replaces_fields_by_name_and_keys_its_own_cache(tmp_path)
         load_profile(f)
     with pytest.raises(FileNotFoundError, match="profile file not found"):
         load_profile(tmp_path / "missing.json")
+
+
+def test_a_grid_point_trained_in_a_worker_process_is_the_serial_one(tmp_path):
+    """``bench hardware_table --jobs``: a GNN grid point trained in a worker process of the pool gives the bits of the
+    same point trained in this process (same seeds, one BLAS thread), and the pool returns the rows in task order."""
+    from benchmarks.hardware_table import run_tasks, train_gnn_point
+    from gnnmpc_lite.data import _save
+    from gnnmpc_lite.fingerprint import plant_fingerprint
+    from gnnmpc_lite.io import load_model
+
+    rng = np.random.default_rng(0)
+    x = 0.01 * rng.standard_normal((6, 121, 4, 6))
+    x[:, :, :, :3] += np.linspace(0, -0.3, 4)[None, None, :, None]
+    data = tmp_path / "d.npz"
+    _save(data, x, rng.standard_normal((6, 120, 6)), np.arange(6), 0.01, {"kind": "synthetic"})
+    stamp = plant_fingerprint("hil")
+    serial = train_gnn_point(1, data, 2, tmp_path / "serial.npz", stamp, log=lambda s: None)
+    pooled = run_tasks([(train_gnn_point, (1, data, 2, tmp_path / "pooled.npz", stamp)),
+                        (train_gnn_point, (1, data, 1, tmp_path / "other.npz", stamp))], jobs=2)
+    assert pooled[0] == serial and pooled[1] != serial  # in task order: the 1-epoch point scores differently
+    a, b = load_model(tmp_path / "serial.npz"), load_model(tmp_path / "pooled.npz")
+    for wa, wb in zip(a.phi.weights + a.psi.weights, b.phi.weights + b.psi.weights):
+        np.testing.assert_array_equal(wa, wb)
