@@ -6,10 +6,12 @@ cached in ``--work`` (default ``out/hardware``, git-ignored; delete a file to re
 1. data: ``gnnmpc-lite collect --plant hil`` (the ``hil`` profile, :mod:`gnnmpc_lite.hardware.profile`, through
    ``TrunkRobot``, the fake XM540 bus, MuJoCo and the faulty mocap with its outlier gate): ``--n-traj``
    trajectories of ``--traj-seconds`` s, mixed random-walk and quasi-periodic inputs (seed 1000 + i; ``--excitation``
-   picks one kind, as ``collect --kind``), plus 4 held-out trajectories of mixed inputs (seed 5000 + i);
+   picks one kind, as ``collect --kind``, or ``per-kind`` the paper's for each model, :data:`PER_KIND`), plus 4
+   held-out trajectories of mixed inputs (seed 5000 + i);
 2. models, each selected by a grid on the same validation split (the mean 1 s open-loop end-effector RMSE on the
    last tenth of the trajectories, :mod:`gnnmpc_lite.baselines.grid`): GNN (:data:`GNN_GRID`, trained from
-   scratch), MLP, Koopman, SSM-orthogonal, SSM-optimal;
+   scratch, the paper's hardware network among its points), MLP, Koopman, SSM-orthogonal, SSM-optimal; the grid
+   points and the models train in ``--jobs`` processes;
 3. Table I on the held-out trajectories (open-loop evidence for what each model misses);
 4. cost weights and the paper's input filter per model, by the same grid (:data:`TUNING_GRID`) on a tuning
    reference (circle of 30 mm, period 8 s) that is not the test reference;
@@ -53,8 +55,15 @@ PAPER = {"improvement_pct": 63.6, "figure8_mm": {"GNN": 6.25, "Koopman": 23.76, 
                                                                                    "GNN": 9.11}}
 KINDS = (("GNN", "gnn"), ("MLP", "mlp"), ("Koopman", "koopman"), ("SSM-orthogonal", "ssm_orth"),
          ("SSM-optimal", "ssm_opt"))
-#: GNN structures searched (trained from scratch, ``epochs`` each): the default and a smaller network.
-GNN_GRID = [dict(), dict(psi_hidden=(32, 32), msg_dim=16, phi_hidden=(64, 64))]
+#: GNN structures searched (trained from scratch, ``epochs`` each): the default, a smaller network, and the paper's
+#: hardware network (psi 4 x 50, phi 8 x 250, messages 50: ``GNNConfig.paper_hardware()``). Each row of the
+#: stored grid records its training time.
+GNN_GRID = [dict(), dict(psi_hidden=(32, 32), msg_dim=16, phi_hidden=(64, 64)),
+            dict(psi_hidden=(50,) * 4, msg_dim=50, phi_hidden=(250,) * 8)]
+#: ``--excitation per-kind``: the training data the paper found best for each model (random walks for the GNN and
+#: Koopman, quasi-periodic inputs for SSM; the MLP, a node-state model like the GNN, takes the GNN's).
+PER_KIND = {"gnn": "random_walk", "mlp": "random_walk", "koopman": "random_walk", "ssm_orth": "quasi_periodic",
+            "ssm_opt": "quasi_periodic"}
 #: Controller settings searched per model on the tuning reference: weights, and the paper's input low-pass
 #: (T_f = 0.24 s) with the reference shifted by 19 steps.
 TUNING_GRID = [{"q_pos": 1e4, "rate": 0.3},
@@ -111,8 +120,10 @@ def train_gnn_point(i, train_path, epochs, out, plant, log=print):
         fit(model, x, u, y, config=TrainConfig(epochs=epochs, seed=0), val=one_step_samples(val), progress=False)
         score = val_score(model, val)
     save_model(out, model, plant=plant)
-    log(f"  gnn {params or 'default'}: validation RMSE {score:.3f} mm ({time.perf_counter() - t0:.0f} s)")
-    return {**{k: list(v) if isinstance(v, tuple) else v for k, v in params.items()}, "val_rmse_mm": score}
+    seconds = time.perf_counter() - t0
+    log(f"  gnn {params or 'default'}: validation RMSE {score:.3f} mm ({seconds:.0f} s)")
+    return {**{k: list(v) if isinstance(v, tuple) else v for k, v in params.items()}, "val_rmse_mm": score,
+            "train_s": seconds}
 
 
 def train_baseline(kind, train_path, quick, out, plant, log=print):
@@ -199,10 +210,11 @@ def main(argv=None) -> int:
     parser.add_argument("--n-traj", type=int, default=50, help="training trajectories (the paper's protocol)")
     parser.add_argument("--traj-seconds", type=float, default=20.0, help="seconds per trajectory (the paper's protocol)")
     parser.add_argument("--epochs", type=int, default=40, help="GNN training epochs per grid point")
-    parser.add_argument("--excitation", choices=("mixed", "random_walk", "quasi_periodic"), default="mixed",
+    parser.add_argument("--excitation", choices=("mixed", "random_walk", "quasi_periodic", "per-kind"), default="mixed",
                         help="inputs of the training trajectories (the held-out ones stay mixed); the paper found "
-                             "random walks best for the GNN on hardware and quasi-periodic inputs for SSM (use a "
-                             "separate --work per excitation)")
+                             "random walks best for the GNN on hardware and quasi-periodic inputs for SSM; "
+                             "per-kind: each model on the paper's choice (PER_KIND). A choice other than mixed is "
+                             "cached in a subfolder of --work named after it")
     parser.add_argument("--seconds", type=float, default=10.0, help="seconds of each Table II run (one period)")
     parser.add_argument("--tune-seconds", type=float, default=3.0, help="seconds of each tuning run")
     parser.add_argument("--only", default=None, help="only the models whose label contains one of these comma-separated texts (their runs are cached; "
@@ -240,6 +252,8 @@ def main(argv=None) -> int:
         args.n_traj, args.traj_seconds, args.epochs, args.seconds, args.tune_seconds = 6, 4.0, 3, 3.0, 0.0
         args.work = args.work / "quick"
     args.work = work_folder(args.work, profile)
+    if args.excitation != "mixed":
+        args.work = args.work / args.excitation
     args.work.mkdir(parents=True, exist_ok=True)
     if profile.changes():
         write_atomic(args.work / "profile.json", json.dumps(profile.changes(), indent=2) + "\n")
@@ -247,11 +261,17 @@ def main(argv=None) -> int:
         gflops = dgemm_gflops()
     log(f"dgemm {gflops:.1f} GFLOP/s (one thread)")
 
-    train_path, eval_path = args.work / "hil_train.npz", args.work / "hil_eval.npz"
+    eval_path = args.work / "hil_eval.npz"
+    if args.excitation == "per-kind":  # one training set per excitation, each model on the paper's (PER_KIND)
+        sets = {e: args.work / f"hil_train_{e}.npz" for e in sorted(set(PER_KIND.values()))}
+        train_of = {k: sets[e] for k, e in PER_KIND.items()}
+    else:
+        sets = {args.excitation: args.work / "hil_train.npz"}
+        train_of = {k: sets[args.excitation] for _, k in KINDS}
     with blas_threads(1):
-        for path, n, seed in ((train_path, args.n_traj, TRAIN_SEED), (eval_path, 2 if args.quick else 4, EVAL_SEED)):
-            kind = args.excitation if path == train_path else "mixed"  # one held-out set for every excitation
-            collect_data(path, n, args.traj_seconds, seed, log, kind, profile)
+        for excitation, path in sets.items():
+            collect_data(path, args.n_traj, args.traj_seconds, TRAIN_SEED, log, excitation, profile)
+        collect_data(eval_path, 2 if args.quick else 4, args.traj_seconds, EVAL_SEED, log, "mixed", profile)
     from gnnmpc_lite.comparison import format_table, table_one
     from gnnmpc_lite.io import save_model
 
@@ -267,10 +287,10 @@ def main(argv=None) -> int:
         if kind == "gnn":
             for i in points:
                 point = args.work / f"hil_gnn_point{i}.npz"
-                tasks.append((train_gnn_point, (i, train_path, args.epochs, point, hil_plant)))
+                tasks.append((train_gnn_point, (i, train_of[kind], args.epochs, point, hil_plant)))
                 owners.append((label, point))
         else:
-            tasks.append((train_baseline, (kind, train_path, args.quick, paths[label], hil_plant)))
+            tasks.append((train_baseline, (kind, train_of[kind], args.quick, paths[label], hil_plant)))
             owners.append((label, None))
     if tasks:
         log(f"training {len(tasks)} grid points and models in {min(args.jobs, len(tasks))} process(es)")
@@ -340,6 +360,7 @@ def main(argv=None) -> int:
     summary = {"dgemm_gflops": gflops, "seeds": {"train": TRAIN_SEED, "eval": EVAL_SEED, "runs": RUN_SEED},
                "profile": dataclasses.asdict(profile), "profile_changes": profile.changes(), "n_traj": args.n_traj, "traj_seconds": args.traj_seconds,
                "excitation": args.excitation,
+               "training_data": {k: str(path.name) for k, path in train_of.items()},
                "gnn_epochs": args.epochs, "seconds": args.seconds, "tuning_grid": TUNING_GRID, "gnn_grid": GNN_GRID,
                "paper": PAPER, "ssm_encoder_difference": ssm_diff, "models": {}, "improvement_pct": {}}
     if "GNN" in results and len(results) > 1:

@@ -384,3 +384,16 @@ def test_a_grid_point_trained_in_a_worker_process_is_the_serial_one(tmp_path):
     a, b = load_model(tmp_path / "serial.npz"), load_model(tmp_path / "pooled.npz")
     for wa, wb in zip(a.phi.weights + a.psi.weights, b.phi.weights + b.psi.weights):
         np.testing.assert_array_equal(wa, wb)
+
+
+def test_the_paper_protocol_is_in_the_grid_and_the_data():
+    """Issue 33's protocol in the benchmark: the paper's hardware GNN is a grid point, and ``--excitation per-kind``
+    trains the GNN and Koopman on random walks and SSM on quasi-periodic inputs."""
+    from benchmarks.hardware_table import GNN_GRID, KINDS, PER_KIND
+    from gnnmpc_lite import GNNConfig
+
+    paper = GNNConfig.paper_hardware()
+    assert any(GNNConfig(**p) == paper for p in GNN_GRID)
+    assert set(PER_KIND) == {k for _, k in KINDS}
+    assert PER_KIND["gnn"] == PER_KIND["koopman"] == "random_walk"
+    assert PER_KIND["ssm_orth"] == PER_KIND["ssm_opt"] == "quasi_periodic"
