@@ -356,3 +356,27 @@ def baselines_closed_loop(result) -> str:
                    f"{(c['cpu_median_ms'] + f['cpu_median_ms']) / 2:.1f} | {c['qp_failures'] + f['qp_failures']} | "
                    f"{t['q_pos']:.0e}, {t['rate']:g} |".replace("e+04", "e4").replace("e+03", "e3"))
     return "\n".join(out)
+
+
+HIL_CASES = {"direct": "direct `TrunkSim`", "HIL ideal": "HIL, ideal servos (no lag, no rate limit)",
+             "HIL robot defaults": "HIL, `TrunkRobot` defaults (5 deg/step rate limit, 10 ms velocity filter)",
+             "HIL realistic": "**HIL realistic** (defaults + 20 ms servo lag, 1 Mbps, 1 ms USB latency)",
+             "HIL realistic + mocap jitter": "HIL realistic + 0.2 mm mocap jitter (stress)",
+             "HIL realistic + bus faults": "HIL realistic + 0.1 % of packets hit by each bus fault (stress)"}
+
+
+@table("hil_chain")
+def hil_chain(result) -> str:
+    """``benchmarks.hil --json``: per case the mean and max error, the ratio to the direct run (the target <= 1.5 on
+    the realistic chain), the step's median wall time and the bus retries."""
+    out = [provenance_line(result.provenance, result.path), "",
+           "| case | mean [mm] | max [mm] | ratio to direct | step median [ms] | bus retries |",
+           "| --- | --- | --- | --- | --- | --- |"]
+    for name, c in result.data["cases"].items():
+        ratio = f"{c['ratio_to_direct']:.2f}"
+        if name == "HIL realistic":
+            ratio = f"**{ratio}** (target <= 1.5)"
+        retries = c.get("bus_retries")
+        out.append(f"| {HIL_CASES.get(name, name)} | {c['mean_error_mm']:.2f} | {c['max_error_mm']:.2f} | {ratio} | "
+                   f"{c['step_time_median_ms']:.2f} | {'-' if retries is None else retries} |")
+    return "\n".join(out)

@@ -93,7 +93,7 @@ def test_hil_tracks_the_circle_within_1p5x_of_the_direct_simulation(runs):
 def test_the_default_controller_through_the_servos_beats_the_plain_one(runs):
     """The default controller (offset-free, TRUNK_TUNING) is not fragile on the hardware chain's servo lag: through
     the same servos it stays stable and tracks at most half the plain controller's error (measured 0.11 against
-    0.65 mm); a setting with a lighter rate weight or a twice faster estimate oscillates here
+    0.60 mm); a setting with a lighter rate weight or a twice faster estimate oscillates here
     (benchmarks/default_tuning.py)."""
     default = closed_loop_runs(controller={})["hil"].summary()
     plain = runs["hil"].summary()
