@@ -380,3 +380,25 @@ def hil_chain(result) -> str:
         out.append(f"| {HIL_CASES.get(name, name)} | {c['mean_error_mm']:.2f} | {c['max_error_mm']:.2f} | {ratio} | "
                    f"{c['step_time_median_ms']:.2f} | {'-' if retries is None else retries} |")
     return "\n".join(out)
+
+
+STEP_CASES = {"circle": "40 mm circle, the default model and controller", "obstacle": "the same through one sphere",
+              "m1000": "condense + QP, M = 1000 chain, N = 20"}
+
+
+@table("step_ab")
+def step_ab(result) -> str:
+    """``benchmarks.step --json``: per case the old and new medians of the step's thread CPU, their ratio, the median
+    of the per-round ratios and the target, then the circle's stage medians."""
+    cases, p = result.data["cases"], result.provenance
+    out = [provenance_line(p, result.path, f"; old: {p['old']}" if p.get("old") else ""), "",
+           "| case | old [ms] | new [ms] | ratio | median of the per-round ratios | target |",
+           "| --- | --- | --- | --- | --- | --- |"]
+    for name, c in cases.items():
+        out.append(f"| {STEP_CASES.get(name, name)} | {c['old']['cpu_ms']:.2f} | {c['new']['cpu_ms']:.2f} | "
+                   f"{c['ratio_cpu']:.2f} | {c['ratio_round_median']:.2f} ({len(c['ratio_per_round'])} rounds) | "
+                   f"{c['target']:.2f} |")
+    c = cases["circle"]
+    stages = ", ".join(f"{k} {c['old'][k + '_ms']:.2f} -> {c['new'][k + '_ms']:.2f}" for k in ("linearize", "condense", "solve"))
+    out += ["", f"Stages of the circle (ms, old -> new): {stages}."]
+    return "\n".join(out)
