@@ -380,7 +380,9 @@ def test_a_grid_point_trained_in_a_worker_process_is_the_serial_one(tmp_path):
     serial = train_gnn_point(1, data, 2, tmp_path / "serial.npz", stamp, log=lambda s: None)
     pooled = run_tasks([(train_gnn_point, (1, data, 2, tmp_path / "pooled.npz", stamp)),
                         (train_gnn_point, (1, data, 1, tmp_path / "other.npz", stamp))], jobs=2)
-    assert pooled[0] == serial and pooled[1] != serial  # in task order: the 1-epoch point scores differently
+    untimed = lambda row: {k: v for k, v in row.items() if k != "train_s"}  # noqa: E731
+    assert untimed(pooled[0]) == untimed(serial) and pooled[0]["train_s"] > 0
+    assert untimed(pooled[1]) != untimed(serial)  # in task order: the 1-epoch point scores differently
     a, b = load_model(tmp_path / "serial.npz"), load_model(tmp_path / "pooled.npz")
     for wa, wb in zip(a.phi.weights + a.psi.weights, b.phi.weights + b.psi.weights):
         np.testing.assert_array_equal(wa, wb)
