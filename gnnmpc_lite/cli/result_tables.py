@@ -402,3 +402,29 @@ def step_ab(result) -> str:
     stages = ", ".join(f"{k} {c['old'][k + '_ms']:.2f} -> {c['new'][k + '_ms']:.2f}" for k in ("linearize", "condense", "solve"))
     out += ["", f"Stages of the circle (ms, old -> new): {stages}."]
     return "\n".join(out)
+
+
+@table("default_tuning")
+def default_tuning(result) -> str:
+    """``benchmarks.default_tuning --json`` runs: one row per setting (weights, estimate gain, score, the servo runs'
+    means, kept or not), the setting the trunk ships marked, then the rejected settings of ``rejected_lighter_rate``."""
+    from ..control.trunk_mpc import TRUNK_OFFSET_FREE, TRUNK_TUNING
+
+    d = result.data
+    shipped = (TRUNK_TUNING["r"], TRUNK_TUNING["rate"], TRUNK_TUNING["q_terminal"], TRUNK_OFFSET_FREE.gain)
+    chosen = lambda s: (s["r"], s["rate"], s["q_terminal"], s["gain"]) == shipped  # noqa: E731
+    out = [provenance_line(result.provenance, result.path), "",
+           "| r | rate | terminal weight | estimate gain L | score [mm] | servos / slow servos, mean [mm] | kept |",
+           "| --- | --- | --- | --- | --- | --- | --- |"]
+    for run in d["runs"]:
+        for s in run["settings"]:
+            servo = f"{s['runs']['circle 28 mm / 7 s, servos']['mean_mm']:.3f} / " \
+                    f"{s['runs']['circle 28 mm / 7 s, slow servos']['mean_mm']:.3f}"
+            kept = ("**yes: the default**" if chosen(s) else "yes") if s["robust"] else "no"
+            score = f"**{s['score_mm']:.3f}**" if chosen(s) else f"{s['score_mm']:.3f}"
+            out.append(f"| {s['r']:g} | {s['rate']:g} | {s['q_terminal']:g} | {s['gain']:g} | {score} | {servo} | {kept} |")
+    for s in d.get("rejected_lighter_rate", {}).get("settings", []):
+        servo = s["runs"]["circle 28 mm / 7 s, servos"]["mean_mm"]
+        out.append(f"| {s['r']:g} | {s['rate']:g} | {s['q_terminal']:g} | {s['gain']:g} | {s['score_mm']:.2f} | "
+                   f"{servo:.1f} / - (20 ms servos only) | no: oscillates through the servos |")
+    return "\n".join(out)

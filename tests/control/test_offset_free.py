@@ -330,3 +330,20 @@ def test_offset_free_sweep_equals_the_rollout_and_linearization_with_the_disturb
     np.testing.assert_allclose(lin.A_self, ref.A_self, rtol=0, atol=1e-12)
     assert not np.allclose(lin.c, gnn.linearize(xs[:-1], us).c)  # the disturbance is in the offsets
     assert not hasattr(OffsetFreeModel(MassChain(), OffsetFree()), "linearize_rollout")
+
+
+def test_the_shipped_default_is_the_best_robust_setting_of_the_stored_tuning_run():
+    """TRUNK_TUNING and TRUNK_OFFSET_FREE are what docs/results/default_tuning.json chose: the lowest score among the
+    settings that kept every tuning run (servos included) below the spike bound."""
+    import json
+    from pathlib import Path
+
+    from gnnmpc_lite.control.tracking import TRUNK_OFFSET_FREE, TRUNK_TUNING
+
+    d = json.loads((Path(__file__).resolve().parents[2] / "docs" / "results" / "default_tuning.json").read_text())
+    settings = [s for run in d["runs"] for s in run["settings"]]
+    best = min((s for s in settings if s["robust"]), key=lambda s: s["score_mm"])
+    assert (best["r"], best["rate"], best["q_terminal"], best["gain"]) == (
+        TRUNK_TUNING["r"], TRUNK_TUNING["rate"], TRUNK_TUNING["q_terminal"], TRUNK_OFFSET_FREE.gain)
+    assert all(not s["robust"] for s in d["rejected_lighter_rate"]["settings"])
+    assert all(s["worst_max_mm"] <= d["runs"][0]["spike_mm"] for s in settings if s["robust"])
