@@ -106,7 +106,10 @@ def canonical_plant(plant=None) -> tuple[dict, bool, str]:
         from .local_family import LocalTrunkParams
 
         args.pop("n_node", None)
-        return {"model": {"generator": gen, "args": dataclasses.asdict(LocalTrunkParams(**args))}}, True, name
+        full = dataclasses.asdict(LocalTrunkParams(**args))
+        if full["tip_mass_factor"] == 1.0:  # the uniform trunk hashes as before the field existed
+            del full["tip_mass_factor"]
+        return {"model": {"generator": gen, "args": full}}, True, name
     if family:
         args.pop("n_node", None)
         return {"model": {"generator": gen, "args": args}}, True, name

@@ -50,9 +50,9 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["FAMILY_MODEL", "LocalTrunkParams", "N_ATTR", "N_ATTR_V1", "REACH_NODES", "family_model", "input_map",
-           "is_family_model", "is_member", "local_trunk", "local_trunk_mjcf", "member_model", "member_reach",
-           "member_rise", "node_attributes", "rest_states", "segment_ends"]
+__all__ = ["FAMILY_MODEL", "LocalTrunkParams", "N_ATTR", "N_ATTR_PHYS", "N_ATTR_V1", "PHYSICS_FIELDS", "REACH_NODES",
+           "family_model", "input_map", "is_family_model", "is_member", "local_trunk", "local_trunk_mjcf", "member_model",
+           "member_reach", "member_rise", "node_attributes", "physics_attributes", "rest_states", "segment_ends"]
 
 #: The shipped family model (trained on members with M <= 30; ``benchmarks/local_family_training.py``).
 FAMILY_MODEL = Path(__file__).resolve().parents[2] / "data" / "local_trunk_gnn.npz"
@@ -61,6 +61,7 @@ SIDES = {"px": (1.0, 0.0), "nx": (-1.0, 0.0), "py": (0.0, 1.0), "ny": (0.0, -1.0
 _RING = ["px", "py", "nx", "ny"]  # the rim sites in angular order
 N_ATTR = 11  # pass_1..3, end_1..3, first, tip, pre_1..3
 N_ATTR_V1 = 8  # the first table (pass, end, first, tip), still accepted for models trained on it
+N_ATTR_PHYS = 18  # the table and the member's physics (physics_attributes; gnnmpc_lite.sim.local_physics)
 
 
 @dataclass(frozen=True)
@@ -86,6 +87,9 @@ class LocalTrunkParams:
         Input bound (N): each input lies in ``[-u_max, u_max]``, ``u_max <= pretension`` so no tendon pushes.
     timestep : float
         MuJoCo step (s).
+    tip_mass_factor : float
+        Mass (and inertia) of the last disc, the tip, in units of ``disc_mass`` (> 0; 1, the default, is the
+        uniform trunk; a payload at the tip is ``> 1``). Every other disc weighs ``disc_mass``.
     control_substeps : int
         MuJoCo steps per control step (control period ``dt = timestep * control_substeps``; 1 keeps the
         sampled map one-hop local, module docstring).
@@ -104,6 +108,7 @@ class LocalTrunkParams:
     u_max: float = 0.1
     timestep: float = 0.01
     control_substeps: int = 1
+    tip_mass_factor: float = 1.0
 
     def __post_init__(self):
         for f in fields(self):
@@ -116,7 +121,7 @@ class LocalTrunkParams:
                 raise ValueError(f"`{f.name}` must be a finite number >= 0, got {v!r}")
             else:
                 object.__setattr__(self, f.name, float(v))
-        for name in ("link_length", "disc_radius", "disc_mass", "backbone_stiffness", "timestep"):
+        for name in ("link_length", "disc_radius", "disc_mass", "backbone_stiffness", "timestep", "tip_mass_factor"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"`{name}` must be > 0, got {getattr(self, name)!r}")
         if not 0 < self.u_max <= self.pretension:
@@ -135,7 +140,7 @@ def segment_ends(n_node: int) -> tuple:
     return tuple(math.ceil(s * m / 3) for s in (1, 2, 3))
 
 
-def node_attributes(n_node: int, width: int = N_ATTR) -> np.ndarray:
+def node_attributes(n_node: int, width: int = N_ATTR, params: LocalTrunkParams | None = None) -> np.ndarray:
     """Static node attributes ``(M, width)`` of the member: ``[pass_1..3, end_1..3, first, tip, pre_1..3]`` (0 or 1).
 
     ``pass_s``: segment ``s``'s tendons pass through (or end at) the disc; ``end_s``: they end at it;
@@ -153,11 +158,16 @@ def node_attributes(n_node: int, width: int = N_ATTR) -> np.ndarray:
     n_node : int
         ``M >= 1``.
     width : int
-        ``N_ATTR`` (11, default) or ``N_ATTR_V1`` (8: the first table, without ``pre_s``, for models trained on it).
+        ``N_ATTR`` (11, default), ``N_ATTR_V1`` (8: the first table, without ``pre_s``, for models trained on it)
+        or ``N_ATTR_PHYS`` (18: the table, then the member's physics, :func:`physics_attributes`).
+    params : LocalTrunkParams, optional
+        The member's physics (default nominal); used only by ``N_ATTR_PHYS``.
     """
     m = _check_m(n_node)
-    if width not in (N_ATTR, N_ATTR_V1):
-        raise ValueError(f"`width` must be {N_ATTR} or {N_ATTR_V1}, got {width!r}")
+    if width not in (N_ATTR, N_ATTR_V1, N_ATTR_PHYS):
+        raise ValueError(f"`width` must be {N_ATTR}, {N_ATTR_V1} or {N_ATTR_PHYS}, got {width!r}")
+    if width == N_ATTR_PHYS:
+        return np.hstack([node_attributes(m), physics_attributes(m, params)])
     a = np.zeros((m, N_ATTR))
     k = np.arange(m)
     for s, e in enumerate(segment_ends(m)):
@@ -168,6 +178,38 @@ def node_attributes(n_node: int, width: int = N_ATTR) -> np.ndarray:
     a[0, 6] = 1.0
     a[-1, 7] = 1.0
     return a[:, :width]
+
+
+#: The parameters a physics attribute holds, in column order (``disc_mass``: the node's own mass, the tip's
+#: ``tip_mass_factor`` included).
+PHYSICS_FIELDS = ("disc_mass", "backbone_stiffness", "shear_stiffness", "foundation_stiffness", "backbone_damping",
+                  "shear_damping", "foundation_damping")
+
+
+def physics_attributes(n_node: int, params: LocalTrunkParams | None = None) -> np.ndarray:
+    r"""The member's physics per node ``(M, 7)``: :math:`\log(\theta / \theta^\mathrm{nominal})` of each of
+    :data:`PHYSICS_FIELDS` (zero on the nominal member; the ``disc_mass`` column of the tip holds its own mass).
+
+    Parameters
+    ----------
+    n_node : int
+        ``M >= 1``.
+    params : LocalTrunkParams, optional
+        Default nominal (all zeros).
+    """
+    m = _check_m(n_node)
+    p = LocalTrunkParams() if params is None else params
+    if not isinstance(p, LocalTrunkParams):
+        raise TypeError(f"`params` must be a LocalTrunkParams, got {type(p).__name__}")
+    nominal = LocalTrunkParams()
+    out = np.zeros((m, len(PHYSICS_FIELDS)))
+    for c, name in enumerate(PHYSICS_FIELDS):
+        value = getattr(p, name)
+        if not value > 0:
+            raise ValueError(f"a physics attribute needs `{name}` > 0, got {value!r}")
+        out[:, c] = math.log(value / getattr(nominal, name))
+    out[-1, 0] = math.log(p.disc_mass * p.tip_mass_factor / nominal.disc_mass)
+    return out
 
 
 def rest_states(n_node: int, params: LocalTrunkParams | None = None) -> np.ndarray:
@@ -212,10 +254,11 @@ def local_trunk_mjcf(n_node: int, params: LocalTrunkParams | None = None) -> str
         out.append(f'      <site name="base_{side}" pos="{cx * r!r} {cy * r!r} 0"/>')
     out.append('      <site name="base_c" pos="0 0 0"/>')
     out.append('    </body>')
-    inertia = p.disc_mass * r * r / 4
     for k in range(m):
+        mass = p.disc_mass * p.tip_mass_factor if k == m - 1 else p.disc_mass  # x * 1.0 == x: the default is uniform
+        inertia = mass * r * r / 4
         out.append(f'    <body name="disc_{k}" pos="0 0 {-(k + 1) * ell!r}">')
-        out.append(f'      <inertial pos="0 0 0" mass="{p.disc_mass!r}" diaginertia="{inertia!r} {inertia!r} '
+        out.append(f'      <inertial pos="0 0 0" mass="{mass!r}" diaginertia="{inertia!r} {inertia!r} '
                    f'{2 * inertia!r}"/>')
         for ax, axis in (("x", "1 0 0"), ("y", "0 1 0"), ("z", "0 0 1")):
             out.append(f'      <joint name="d{k}_{ax}" type="slide" axis="{axis}" stiffness="{p.foundation_stiffness!r}" '
@@ -316,10 +359,14 @@ def is_family_model(model) -> bool:
     """Whether ``model`` is a family GNN that :func:`member_model` can move onto any member: a GNN on a chain whose
     node attributes are this family's table (:func:`node_attributes`, 11 or 8 columns) of its own size."""
     cfg, graph, attrs = getattr(model, "config", None), getattr(model, "graph", None), getattr(model, "node_attr", None)
-    if cfg is None or graph is None or attrs is None or cfg.attr_dim not in (N_ATTR, N_ATTR_V1):
+    if cfg is None or graph is None or attrs is None or cfg.attr_dim not in (N_ATTR, N_ATTR_V1, N_ATTR_PHYS):
         return False
     m = int(graph.n_node)
-    return np.shape(attrs) == (m, cfg.attr_dim) and np.array_equal(attrs, node_attributes(m, cfg.attr_dim))
+    if np.shape(attrs) != (m, cfg.attr_dim):
+        return False
+    if cfg.attr_dim == N_ATTR_PHYS:  # the table, then any member's physics
+        return bool(np.array_equal(attrs[:, :N_ATTR], node_attributes(m)) and np.all(np.isfinite(attrs)))
+    return np.array_equal(attrs, node_attributes(m, cfg.attr_dim))
 
 
 #: Discs of the member on which :func:`member_reach` and :func:`member_rise` are measured (the physics is local:
@@ -367,19 +414,22 @@ def member_rise(n_node: int, radius: float, params: LocalTrunkParams | None = No
     return _hold(n_node, u, p)[1]
 
 
-def member_model(model, n_node: int):
+def member_model(model, n_node: int, params: LocalTrunkParams | None = None):
     """A family GNN moved onto the ``n_node``-disc member: its chain, node attributes and rest states (those the
-    model's ``GNNConfig`` uses), the same weights (:meth:`~gnnmpc_lite.gnn.GNNDynamics.on_graph`)."""
+    model's ``GNNConfig`` uses), the same weights (:meth:`~gnnmpc_lite.gnn.GNNDynamics.on_graph`). ``params``: the
+    member's physics (default nominal), which a model with ``N_ATTR_PHYS`` attributes sees; the others ignore it."""
     from ..gnn.graph import chain
 
     m = _check_m(n_node)
+    if params is not None and not isinstance(params, LocalTrunkParams):
+        raise TypeError(f"`params` must be a LocalTrunkParams, got {type(params).__name__}")
     cfg = model.config
-    return model.on_graph(chain(m), node_attributes(m, cfg.attr_dim) if cfg.attr_dim else None,
-                          rest_states(m) if cfg.rest_offset else None)
+    return model.on_graph(chain(m), node_attributes(m, cfg.attr_dim, params) if cfg.attr_dim else None,
+                          rest_states(m, params) if cfg.rest_offset else None)
 
 
-def family_model(n_node: int, path=None):
+def family_model(n_node: int, path=None, params: LocalTrunkParams | None = None):
     """The shipped family model (or the one at ``path``) on the ``n_node``-disc member (:func:`member_model`)."""
     from ..io import load_model
 
-    return member_model(load_model(FAMILY_MODEL if path is None else path), n_node)
+    return member_model(load_model(FAMILY_MODEL if path is None else path), n_node, params)
