@@ -55,29 +55,55 @@ def union_graph(sizes):
 
 
 def collect_member(m: int, n_traj: int, steps: int, seed: int, kind: str, work: Path, log=print,
-                   start_perturbation: float = 0.0):
+                   start_perturbation: float = 0.0, params=None):
     """Dataset of member ``m`` (cached under ``work``), trajectory ``i`` from seed ``seed + i``; with
     ``start_perturbation > 0`` every trajectory starts from rest moved by i.i.d. N(0, sigma^2) per disc coordinate
-    (``sigma = start_perturbation`` m), which excites every mode (the axial zig-zag too) near rest."""
-    from gnnmpc_lite.data import collect
-    from gnnmpc_lite.sim.excitation import excitation_signal
-    from gnnmpc_lite.sim.local_family import local_trunk
-
-    plant = local_trunk(m, reset_perturbation=start_perturbation * np.sqrt(3 * m))  # MujocoPlant: sigma / sqrt(n_joint)
-    sig = excitation_signal(kind, plant.dt, plant.u_min, plant.u_max)
-    tag = f"_p{start_perturbation:g}" if start_perturbation else ""
-    path = work / f"local_trunk_{m}_{kind}_{seed}_{steps}{tag}.npz"
-    t0 = time.perf_counter()
+    (``sigma = start_perturbation`` m), which excites every mode (the axial zig-zag too) near rest. ``params``: the
+    member's ``LocalTrunkParams`` (default nominal; another member's file name carries a hash of them)."""
+    import hashlib
     from dataclasses import asdict
 
-    from gnnmpc_lite.sim.local_family import LocalTrunkParams
+    from gnnmpc_lite.data import collect
+    from gnnmpc_lite.sim.excitation import excitation_signal
+    from gnnmpc_lite.sim.local_family import LocalTrunkParams, local_trunk
 
-    meta = {"family": "local_trunk", "M": m, "kind": kind, "params": asdict(LocalTrunkParams())}  # resume check
+    p = LocalTrunkParams() if params is None else params
+    plant = local_trunk(m, p, reset_perturbation=start_perturbation * np.sqrt(3 * m))  # MujocoPlant: sigma / sqrt(n_joint)
+    sig = excitation_signal(kind, plant.dt, plant.u_min, plant.u_max)
+    tag = f"_p{start_perturbation:g}" if start_perturbation else ""
+    if p != LocalTrunkParams():
+        tag += "_" + hashlib.sha256(json.dumps(asdict(p), sort_keys=True).encode()).hexdigest()[:10]
+    path = work / f"local_trunk_{m}_{kind}_{seed}_{steps}{tag}.npz"
+    t0 = time.perf_counter()
+    meta = {"family": "local_trunk", "M": m, "kind": kind, "params": asdict(p)}  # resume check
     if start_perturbation:
         meta["start_perturbation"] = start_perturbation
     ds = collect(plant, sig, path, n_traj=n_traj, steps=steps, seed=seed, meta=meta)
-    log(f"  member M={m}: {ds.n_traj} x {steps} steps ({kind}) in {time.perf_counter() - t0:.0f} s -> {path.name}")
+    if log is not None:
+        log(f"  member M={m}: {ds.n_traj} x {steps} steps ({kind}) in {time.perf_counter() - t0:.0f} s -> {path.name}")
     return ds
+
+
+def randomized_members(sizes, n_slots: int, n_traj: int, steps: int, seed: int, work: Path, width: int, log=print,
+                       start_perturbation: float = 0.0):
+    """Members of drawn physics to stack beside the nominal ones: ``(x (n_traj, steps+1, n_slots sum M, 6), attr,
+    rest, params)``. Slot ``j`` holds the members ``sizes``, each with its own
+    :func:`~gnnmpc_lite.sim.local_physics.randomized_params` of seed ``(seed, j, M)``, driven by the nominal members'
+    input sequences (trajectory ``i`` from seed ``seed + i``), so every member stacks into one disjoint graph with its
+    own static node attributes (``width`` columns: the table, or the table and the physics)."""
+    from gnnmpc_lite.sim.local_family import node_attributes, rest_states
+    from gnnmpc_lite.sim.local_physics import randomized_params
+
+    xs, attrs, rests, drawn, t0 = [], [], [], [], time.perf_counter()
+    for j in range(n_slots):
+        for m in sizes:
+            p = randomized_params((seed, j, m))
+            d = collect_member(m, n_traj, steps, seed, "mixed", work, None, start_perturbation, p)
+            xs.append(d.x), attrs.append(node_attributes(m, width, p)), rests.append(rest_states(m, p))
+            drawn.append(p)
+    log(f"  {n_slots} randomised slots of members {tuple(sizes)}: {len(drawn)} members x {n_traj} trajectories in "
+        f"{time.perf_counter() - t0:.0f} s")
+    return np.concatenate(xs, axis=2), np.concatenate(attrs), np.concatenate(rests), drawn
 
 
 def member_model(model, m: int):
@@ -131,7 +157,7 @@ def evaluate(model, sizes, n_runs: int, steps: int = 100, log=print) -> list[dic
 def train(args, log=print):
     from gnnmpc_lite import GNNConfig, GNNDynamics, TrainConfig, fit, save_model
     from gnnmpc_lite.data import one_step_samples
-    from gnnmpc_lite.sim.local_family import node_attributes, rest_states
+    from gnnmpc_lite.sim.local_family import N_ATTR, N_ATTR_PHYS, node_attributes, rest_states
     from gnnmpc_lite.train.stability import stability_report
 
     work = Path(args.work)
@@ -144,17 +170,28 @@ def train(args, log=print):
     u = dss[0].u
     for d in dss[1:]:
         assert np.array_equal(d.u, u), "members must share the input sequences"
-    attr = np.concatenate([node_attributes(m) for m in sizes])
+    width = N_ATTR_PHYS if args.physics else N_ATTR
+    attr = np.concatenate([node_attributes(m, width) for m in sizes])
     rest = np.concatenate([rest_states(m) for m in sizes])
+    union = list(sizes)
+    if args.randomize:  # domain randomisation: members of drawn physics beside the nominal ones, same inputs
+        xr, ar, rr, _ = randomized_members(sizes, args.randomize, args.n_traj + args.n_val, args.steps, args.seed,
+                                           work, width, log, args.start_perturbation)
+        x, attr, rest = np.concatenate([x, xr], axis=2), np.concatenate([attr, ar]), np.concatenate([rest, rr])
+        union += list(sizes) * args.randomize
     config = GNNConfig(psi_hidden=tuple(args.psi), msg_dim=args.msg, phi_hidden=tuple(args.phi),
                        attr_dim=attr.shape[1], rest_offset=True, attr_input=not args.no_attr_input)
     if args.init is None:
-        model = GNNDynamics.init(union_graph(sizes), u.shape[-1], dss[0].dt, config, seed=args.seed, node_attr=attr,
+        model = GNNDynamics.init(union_graph(union), u.shape[-1], dss[0].dt, config, seed=args.seed, node_attr=attr,
                                  node_rest=rest)
     else:  # continue training a saved family model (its architecture; the union of the members again)
         from gnnmpc_lite.io import load_model
+        from gnnmpc_lite.sim.local_physics import with_physics_attributes
 
-        model = load_model(args.init).on_graph(union_graph(sizes), attr, rest)
+        model = load_model(args.init)
+        if args.physics and model.config.attr_dim == N_ATTR:  # zero weights on the physics: the same function
+            model = with_physics_attributes(model)
+        model = model.on_graph(union_graph(union), attr, rest)
         log(f"continuing from {args.init} ({model.config})")
     n_tr = args.n_traj
     from gnnmpc_lite.data import Dataset
@@ -182,7 +219,7 @@ def train(args, log=print):
     seconds = time.perf_counter() - t0
     m30 = member_model(model, max(sizes))
     off = sum(sizes[:-1])
-    report = stability_report(m30, rest_states(max(sizes)), va.x[..., off:, :], va.u)
+    report = stability_report(m30, rest_states(max(sizes)), va.x[..., off:off + max(sizes), :], va.u)
     from gnnmpc_lite.sim.fingerprint import plant_fingerprint
 
     family = plant_fingerprint(Path(__file__).resolve().parents[1] / "data" / "plants" / "local_trunk_30.json")
@@ -190,7 +227,8 @@ def train(args, log=print):
     log(f"saved {args.out}: best epoch {hist.best_epoch}, training {seconds:.0f} s")
     for line in report.lines():
         log("  " + line)
-    return m30, dict(train_s=seconds, best_epoch=hist.best_epoch, epochs=len(hist.epoch),
+    return m30, dict(train_s=seconds, best_epoch=hist.best_epoch, epochs=len(hist.epoch), randomize=args.randomize,
+                     physics=args.physics, n_traj=args.n_traj,
                      phi_flops=m30.phi.flops_forward(), psi_flops=m30.psi.flops_forward())
 
 
@@ -243,6 +281,12 @@ def main(argv=None) -> int:
                     help="factor on the loss weight of the axial (z) position and velocity (default 1.0)")
     ap.add_argument("--start-perturbation", type=float, default=0.0,
                     help="std (m) of each disc coordinate's offset from rest at the start of every trajectory (default 0)")
+    ap.add_argument("--randomize", type=int, default=0,
+                    help="slots of members with randomised physics (gnnmpc_lite.sim.local_physics) stacked beside the "
+                         "nominal ones, each the members --train-sizes with their own draws (default 0: none)")
+    ap.add_argument("--physics", action="store_true",
+                    help="the members' physics as node attributes (N_ATTR_PHYS; an --init model of the table is "
+                         "widened with zero weights on them; default off: hidden)")
     ap.add_argument("--init", default=None, help="continue training this family model file (default: fresh weights)")
     ap.add_argument("--stability-weight", type=float, default=0.0,
                     help="weight of the rest-stability penalty (gnnmpc_lite.train.penalty) on the stacked members' "

@@ -21,6 +21,7 @@ from .control.tracking import TRUNK_OFFSET_FREE, trunk_controller
 from .data import DEFAULT_MODEL
 from .io import load_model, model_kind
 from .sim.local_family import FAMILY_MODEL, is_family_model, is_member, member_model
+from .sim.local_physics import is_physics_model
 from .sim.sheet_family import SHEET_MODEL, is_sheet_member, is_sheet_model, sheet_model
 
 __all__ = ["NODE_STATE_KINDS", "PlantMismatchError", "check_plant", "controller_for", "default_model",
@@ -95,7 +96,8 @@ def _nodes(model) -> int:
 def on_plant(model, plant, name: str = "the model"):
     """``model`` on ``plant``'s graph: as it is when the node counts agree, else a family GNN moved onto the member
     (:func:`~gnnmpc_lite.sim.local_family.member_model`: the member's chain, node attributes and rest states, the
-    same weights); a sheet GNN always onto the sheet's grid (:func:`~gnnmpc_lite.sim.sheet_family.sheet_model`: its
+    same weights; a model that sees the member's physics, ``N_ATTR_PHYS`` attributes, always, with the plant's
+    ``family_params``); a sheet GNN always onto the sheet's grid (:func:`~gnnmpc_lite.sim.sheet_family.sheet_model`: its
     attributes and rest states, which depend on both sides, not only on ``M``).
 
     Raises
@@ -108,7 +110,7 @@ def on_plant(model, plant, name: str = "the model"):
     m, M = _nodes(model), int(plant.n_node)
     if is_sheet_member(plant) and getattr(model, "kind", "gnn") == "gnn" and is_sheet_model(model):
         return sheet_model(model, *plant.sheet_shape, plant.family_params)  # its grid, even when M agrees
-    if m == M:
+    if m == M and not (is_physics_model(model) and is_member(plant)):  # a physics model always sees the member's
         return model
     kind = getattr(model, "kind", "gnn")
     what = f"{name} is a {kind} model on M={m} nodes but the plant has M={M}"
@@ -118,12 +120,12 @@ def on_plant(model, plant, name: str = "the model"):
     if not is_family_model(model):
         cfg = model.config
         raise ValueError(f"{what}: it cannot be moved, its node attributes are not the local trunk family's "
-                         f"(expected a chain with attr_dim 11 or 8 holding the family's table, got attr_dim="
+                         f"(expected a chain with attr_dim 11, 8 or 18 holding the family's table, got attr_dim="
                          f"{cfg.attr_dim}, rest_offset={cfg.rest_offset}); pass a model with M={M}")
     if not is_member(plant):
         raise ValueError(f"{what}: a family GNN moves only onto a member of the local trunk family (a plant file of "
                          f"generator 'local_trunk'), got a {type(plant).__name__} that is not one")
-    return member_model(model, M)
+    return member_model(model, M, getattr(plant, "family_params", None))
 
 
 def offset_free_for(model) -> OffsetFree:

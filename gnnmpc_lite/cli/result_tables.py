@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 import statistics
+from pathlib import Path
 
 from .provenance import format_commit, provenance_line
 
@@ -214,6 +215,30 @@ def local_trunk_eval(result) -> str:
            "| ---: | ---: | ---: | ---: | ---: | ---: |"]
     out += [f"| {r['M']} | {r['rmse_mm']:.3f} | {r['still_mm']:.3f} | {r['ratio_still']:.3f} | {r['rho_rest']:.4f} | "
             f"{r['mujoco_ms_per_step']:.1f} |" for r in result.data["rows"]]
+    return "\n".join(out)
+
+
+@table("family_physics")
+def family_physics(*results) -> str:
+    """Family models on members of changed physics (``benchmarks.family_physics --json``), one file per model: per
+    member, each model's open-loop ratio (quasi-periodic / steps) and closed-loop mean error in % of the radius."""
+    out = [provenance_line(r.provenance, r.path) for r in results]
+    names = [f"`{Path(r.data['model']).name}`" for r in results]
+    first = results[0].data
+    out += ["", f"Closed loop: {first['settle']:g} s settle, then {first['seconds']:g} s of the circle; open loop: "
+            f"{first['n_runs']} held-out runs of each input kind, 1 s.", "",
+            "| M | member | " + " | ".join(f"{n}: open loop (quasi-periodic / steps) | {n}: closed loop [% of R]"
+                                          for n in names) + " |",
+            "| ---: | --- | " + " | ".join("---: | ---:" for _ in names) + " |"]
+    keyed = [{(row["M"], row["case"]): row for row in r.data["rows"]} for r in results]
+    for row in first["rows"]:
+        cells = []
+        for rows in keyed:
+            r = rows.get((row["M"], row["case"]))
+            cells += (["-", "-"] if r is None else
+                      [f"{r['qp_ratio']:.3f} / {r['steps_ratio']:.3f}",
+                       f"{r['mean_error_pct']:.2f}" if "mean_error_pct" in r else "-"])
+        out.append(f"| {row['M']} | {row['label']} | " + " | ".join(cells) + " |")
     return "\n".join(out)
 
 

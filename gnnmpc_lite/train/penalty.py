@@ -48,6 +48,7 @@ from __future__ import annotations
 
 import numpy as np
 import scipy.linalg
+import scipy.sparse
 
 from .._checks import as_float_array
 from ..gnn.model import NX, GNNDynamics
@@ -61,6 +62,25 @@ def rest_jacobian(model: GNNDynamics, rest) -> np.ndarray:
     Rows and columns are ordered as ``rest.reshape(-1)`` (node-major), as in :mod:`gnnmpc_lite.train.stability`."""
     lin = model.linearize(np.asarray(rest, dtype=float)[None], np.zeros((1, model.nu)))
     return lin.sparse_A(0).toarray()
+
+
+def _rest_blocks(model: GNNDynamics, rest) -> list:
+    """``[(rows, A[rows][:, rows])]`` per connected component of ``model.graph`` (rows node-major, as in
+    :func:`rest_jacobian`): :math:`A` is block diagonal on a disjoint union, so its eigenvalues are the blocks'."""
+    from scipy.sparse.csgraph import connected_components
+
+    g, m = model.graph, model.graph.n_node
+    lin = model.linearize(np.asarray(rest, dtype=float)[None], np.zeros((1, model.nu)))
+    A = lin.sparse_A(0).tocsr()
+    adj = scipy.sparse.coo_matrix((np.ones(len(g.senders)), (g.senders, g.receivers)), shape=(m, m))
+    n_comp, label = connected_components(adj, directed=False)
+    if n_comp == 1:
+        return [(np.arange(NX * m), A.toarray())]
+    out = []
+    for c in range(n_comp):
+        rows = (NX * np.flatnonzero(label == c)[:, None] + np.arange(NX)).reshape(-1)
+        out.append((rows, A[rows][:, rows].toarray()))
+    return out
 
 
 def rest_penalty_and_grads(model: GNNDynamics, rest, bound: float, need_grads: bool = True):
@@ -88,28 +108,31 @@ def rest_penalty_and_grads(model: GNNDynamics, rest, bound: float, need_grads: b
     rest = as_float_array(rest, "rest", (m, NX))
     if not (np.isfinite(bound) and bound > 0):
         raise ValueError(f"`bound` must be a finite radius > 0, got {bound!r}")
-    a = rest_jacobian(model, rest)
+    blocks = _rest_blocks(model, rest)
     if not need_grads:
-        lam = np.linalg.eigvals(a)
-        mod = np.abs(lam)
+        mod = np.concatenate([np.abs(np.linalg.eigvals(a)) for _, a in blocks])
         return float(np.sum(np.maximum(mod - bound, 0.0) ** 2)), None, float(mod.max())
-    lam, yl, wr = scipy.linalg.eig(a, left=True, right=True)
-    mod = np.abs(lam)
-    out = mod > bound
-    penalty = float(np.sum((mod[out] - bound) ** 2))
     params = model.psi.params + model.phi.params
-    if not np.any(out):
-        return penalty, [np.zeros_like(p) for p in params], float(mod.max())
-    pairs_q, pairs_w = [], []
-    for j in np.flatnonzero(out):
-        y, w = yl[:, j], wr[:, j]
-        yw = np.vdot(y, w)  # y^H w
-        if abs(yw) < 1e-6 * np.linalg.norm(y) * np.linalg.norm(w):  # (nearly) defective: no first-order formula
-            continue
-        c = 2.0 * (mod[j] - bound) * np.conj(lam[j]) / (mod[j] * yw)
-        q = np.conj(c) * y
-        pairs_q += [q.real, q.imag]
-        pairs_w += [w.real, w.imag]
+    penalty, top, pairs_q, pairs_w = 0.0, 0.0, [], []
+    for idx, a in blocks:  # a disjoint union's eigenpairs are its components', zero elsewhere
+        lam, yl, wr = scipy.linalg.eig(a, left=True, right=True)
+        mod = np.abs(lam)
+        top = max(top, float(mod.max()))
+        out = mod > bound
+        penalty += float(np.sum((mod[out] - bound) ** 2))
+        for j in np.flatnonzero(out):
+            y, w = yl[:, j], wr[:, j]
+            yw = np.vdot(y, w)  # y^H w
+            if abs(yw) < 1e-6 * np.linalg.norm(y) * np.linalg.norm(w):  # (nearly) defective: no first-order formula
+                continue
+            c = 2.0 * (mod[j] - bound) * np.conj(lam[j]) / (mod[j] * yw)
+            q = np.conj(c) * y
+            for part_q, part_w in ((q.real, w.real), (q.imag, w.imag)):
+                full_q, full_w = np.zeros(NX * m), np.zeros(NX * m)
+                full_q[idx], full_w[idx] = part_q, part_w
+                pairs_q.append(full_q), pairs_w.append(full_w)
+    if not pairs_q:
+        return penalty, [np.zeros_like(p) for p in params], top
     q = np.array(pairs_q).reshape(-1, m, NX)
     w = np.array(pairs_w).reshape(-1, m, NX)
     eps = 1e-4 * float(np.min(model.norm.x_std))
@@ -117,4 +140,4 @@ def rest_penalty_and_grads(model: GNNDynamics, rest, bound: float, need_grads: b
     d = q[..., 3:] + model.dt * q[..., :3]  # (K, M, 3)
     _, acts = model.forward_pass(xs, np.zeros((xs.shape[0], model.nu)), keep=True)
     grads = model.backward(acts, np.concatenate([d, -d]) / (2.0 * eps))
-    return penalty, grads, float(mod.max())
+    return penalty, grads, top
