@@ -207,6 +207,11 @@ def train(args, log=print):
     weight = None  # fit's default: every node's own increment scale (train.node_weights)
     if args.pooled_weight:  # the paper's weight: one inverse variance per state component, pooled over nodes
         weight = 1.0 / np.maximum((samples[2] - samples[0]).reshape(-1, 6).var(axis=0), 1e-12)
+    if args.randomize and args.nominal_weight != 1.0:  # the nominal members' nodes (the first ones) weigh more
+        from gnnmpc_lite.train import node_weights
+
+        weight = node_weights(samples[0], samples[2]) if weight is None else np.tile(weight, (x.shape[2], 1))
+        weight[:sum(sizes)] *= args.nominal_weight
     if args.z_weight != 1.0:  # the axial components: MuJoCo's implicit damping makes them not quite one-hop local
         from gnnmpc_lite.train import node_weights
 
@@ -228,7 +233,7 @@ def train(args, log=print):
     for line in report.lines():
         log("  " + line)
     return m30, dict(train_s=seconds, best_epoch=hist.best_epoch, epochs=len(hist.epoch), randomize=args.randomize,
-                     physics=args.physics, n_traj=args.n_traj,
+                     physics=args.physics, nominal_weight=args.nominal_weight, n_traj=args.n_traj,
                      phi_flops=m30.phi.flops_forward(), psi_flops=m30.psi.flops_forward())
 
 
@@ -284,6 +289,8 @@ def main(argv=None) -> int:
     ap.add_argument("--randomize", type=int, default=0,
                     help="slots of members with randomised physics (gnnmpc_lite.sim.local_physics) stacked beside the "
                          "nominal ones, each the members --train-sizes with their own draws (default 0: none)")
+    ap.add_argument("--nominal-weight", type=float, default=1.0,
+                    help="with --randomize: factor on the loss weight of the nominal members' nodes (default 1)")
     ap.add_argument("--physics", action="store_true",
                     help="the members' physics as node attributes (N_ATTR_PHYS; an --init model of the table is "
                          "widened with zero weights on them; default off: hidden)")

@@ -132,3 +132,43 @@ def test_time_budget_stops_early_and_keeps_the_best_epoch():
     w = node_weights(x[ti], y[ti])
     assert loss_and_grads(model, x[vi], u[vi], y[vi], w, need_grads=False)[0] == pytest.approx(min(hist.val_loss + [hist.initial_val_loss]),
                                                                                               rel=1e-9)
+
+
+def test_penalty_on_a_disjoint_union_equals_the_whole_matrix_and_finite_differences():
+    # the penalty works per connected component; on a union of chains of different lengths (no repeated blocks) its
+    # value and spectral radius equal the dense eigenvalues of the whole rest Jacobian, its gradient the central
+    # difference of the value
+    from gnnmpc_lite.gnn.graph import Graph
+
+    sizes = (2, 3, 4)
+    s, r, off = [], [], 0
+    for m in sizes:
+        g = chain(m)
+        s.append(g.senders + off), r.append(g.receivers + off)
+        off += m
+    base = _model(m=3, seed=1)
+    model = base.on_graph(Graph(np.concatenate(s), np.concatenate(r), off))
+    rest = 0.05 * np.random.default_rng(3).normal(size=(off, 6))
+    mod = np.abs(np.linalg.eigvals(rest_jacobian(model, rest)))
+    bound = float(np.sort(mod)[-4])  # a few eigenvalues outside
+    value, grads, rho = rest_penalty_and_grads(model, rest, bound)
+    assert value == pytest.approx(float(np.sum(np.maximum(mod - bound, 0) ** 2)), rel=1e-9) and value > 0
+    assert rho == pytest.approx(mod.max(), rel=1e-12)
+    params = model.psi.params + model.phi.params
+    k, idx = 0, None
+    for k, g in enumerate(grads):
+        if np.abs(g).max() > 0:
+            idx = np.unravel_index(np.argmax(np.abs(g)), g.shape)
+            break
+    assert idx is not None
+    p, h = params[k], 1e-6
+    old = p[idx]
+    p[idx] = old + h
+    model.params_changed()
+    up = rest_penalty_and_grads(model, rest, bound, need_grads=False)[0]
+    p[idx] = old - h
+    model.params_changed()
+    down = rest_penalty_and_grads(model, rest, bound, need_grads=False)[0]
+    p[idx] = old
+    model.params_changed()
+    assert grads[k][idx] == pytest.approx((up - down) / (2 * h), rel=1e-4)
