@@ -39,7 +39,7 @@ def test_the_default_model_follows_the_plant(member50):
 
 @pytest.mark.parametrize("path, match", [
     (DEFAULT_MODEL, r"is a gnn model on M=4 nodes but the plant has M=50: it cannot be moved, its node attributes "
-                    r"are not the local trunk family's \(expected .*attr_dim 11 or 8.*got attr_dim=0"),
+                    r"are not the local trunk family's \(expected .*attr_dim 11, 8 or 18.*got attr_dim=0"),
     (DATA_DIR / "trunk_mlp.npz", r"is a mlp model on M=4 nodes but the plant has M=50: only a family GNN"),
     (DATA_DIR / "trunk_koopman.npz", r"is a koopman model on M=4 nodes but the plant has M=50"),
 ])
