@@ -26,6 +26,14 @@ stage 1 ``--epochs 70 --pooled-weight --out /tmp/s1.npz``, then each continuing 
 rest-stability penalty: ``--pooled-weight --lr 5e-4 --l2 1e-3 --start-perturbation 1e-6 --stability-weight 1000
 --epochs 10``, then ``--lr 3e-4 --epochs 6 --stability-bound 0.985`` (the same options otherwise).
 
+Domain randomisation (docs/high_dimension.md "One model for a range of physics"): ``--randomize K`` stacks ``K`` slots
+of members of drawn physics (:func:`gnnmpc_lite.sim.local_physics.randomized_params`) beside the nominal ones, driven
+by the same inputs; ``--physics`` gives the model the members' physics as node attributes (an ``--init`` model of the
+table is widened with zero weights on them); ``--nominal-weight`` weighs the nominal members' nodes more. The shipped
+``data/local_trunk_gnn_randomized.npz``: ``--init data/local_trunk_gnn.npz --physics --randomize 6 --nominal-weight 4
+--pooled-weight --lr 1e-3 --l2 1e-3 --start-perturbation 1e-6 --stability-weight 1000 --stability-bound 0.985
+--n-traj 16 --n-val 4 --epochs 32``.
+
 CPU heavy: run it with ``nice -n 10`` and single-threaded BLAS on a shared machine.
 """
 
