@@ -40,7 +40,7 @@ import numpy as np
 from gnnmpc_lite.control.member import Q_VEL_TOTAL, RADIUS_FRACTION, member_controller
 from gnnmpc_lite.control.member import member_radius as library_radius
 from gnnmpc_lite.control.options import options_for
-from gnnmpc_lite.sim.local_family import member_reach, member_rise
+from gnnmpc_lite.sim.workspace import member_reach, member_rise
 from gnnmpc_lite.timing import dgemm_gflops
 
 FULL_SIZES = (1, 3, 10, 30, 100, 300, 1000)

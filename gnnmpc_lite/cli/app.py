@@ -202,7 +202,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "built-in trunk, --radius-frac of the reach on a member of the local trunk family)")
     p.add_argument("--radius-frac", type=float, default=None, metavar="F",
                    help="on a member of the local trunk family: the reference's size as a fraction of the member's "
-                        "reach (gnnmpc_lite.sim.local_family.member_reach); --radius-mm overrides it (default: "
+                        "reach (gnnmpc_lite.sim.workspace.member_reach); --radius-mm overrides it (default: "
                         f"{RADIUS_FRACTION:g}, the scalability benchmark's)")
     p.add_argument("--period", type=float, default=10.0, help="seconds per lap (not used by the step)")
     p.add_argument("--seconds", type=float, default=20.0,

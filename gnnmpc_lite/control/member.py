@@ -3,7 +3,7 @@ r"""The controller and the reference for any member of the local trunk family (:
 A member's end effector reaches about a millimetre (the elastic foundation holds the discs), not the 4-node
 trunk's centimetres, so the trunk's tuning and its 40 mm circle do not fit it. Everything here is scaled to the
 reference's size :math:`R`, which is itself a fraction of the member's reach
-(:func:`~gnnmpc_lite.sim.local_family.member_reach`): :math:`R` = :data:`RADIUS_FRACTION` x reach.
+(:func:`~gnnmpc_lite.sim.workspace.member_reach`): :math:`R` = :data:`RADIUS_FRACTION` x reach.
 
 The OCP is :data:`~gnnmpc_lite.control.tracking.PLAIN_TUNING`'s (:func:`~gnnmpc_lite.control.tracking.trunk_ocp`)
 with three changes:
@@ -18,7 +18,7 @@ the position weight scaled so a given fraction of the path costs what it costs o
 lightly weighted (:data:`Q_VEL_TOTAL` over all nodes), and a box on the end effector around its rest position (the
 paper's state constraint). The path lies on the member's reachable surface: the slanted end pieces lift the tip
 quadratically in its sideways offset :math:`d`, by :math:`k d^2` with :math:`k = \mathrm{rise}(R) / R^2`
-(:func:`member_lift`, :func:`~gnnmpc_lite.sim.local_family.member_rise`). This is the problem of
+(:func:`member_lift`, :func:`~gnnmpc_lite.sim.workspace.member_rise`). This is the problem of
 ``benchmarks/scalability.py`` and ``benchmarks/rti.py``, and of ``gnnmpc-lite track --plant`` on a member.
 """
 
@@ -49,8 +49,8 @@ def _params(plant):
 
 def member_radius(n_node: int, fraction: float = RADIUS_FRACTION, params=None) -> float:
     """The reference's size (m) on the ``n_node``-disc member: ``fraction`` of
-    :func:`~gnnmpc_lite.sim.local_family.member_reach` (``params``: the member's ``LocalTrunkParams``)."""
-    from ..sim.local_family import member_reach
+    :func:`~gnnmpc_lite.sim.workspace.member_reach` (``params``: the member's ``LocalTrunkParams``)."""
+    from ..sim.workspace import member_reach
 
     if not (np.isfinite(fraction) and 0 < fraction <= 1):
         raise ValueError(f"the radius fraction of the reach must be in (0, 1], got {fraction}")
@@ -59,8 +59,8 @@ def member_radius(n_node: int, fraction: float = RADIUS_FRACTION, params=None) -
 
 def member_lift(n_node: int, radius: float, params=None) -> float:
     """``k`` (1/m) of the member's reachable surface near its rest tip, ``z = k d^2``: the measured rise at the
-    offset ``radius`` (:func:`~gnnmpc_lite.sim.local_family.member_rise`) over ``radius^2``."""
-    from ..sim.local_family import member_rise
+    offset ``radius`` (:func:`~gnnmpc_lite.sim.workspace.member_rise`) over ``radius^2``."""
+    from ..sim.workspace import member_rise
 
     if not (np.isfinite(radius) and radius > 0):
         raise ValueError(f"`radius` must be a finite number of metres > 0, got {radius}")

@@ -158,7 +158,7 @@ def circle(radius: float, period: float, center=None, plane: str = "xy", *, rest
         With ``arc=False``: the path lies on the surface that a sideways offset :math:`d` from the rest tip raises
         towards the base by :math:`k d^2` (``lift`` :math:`= k`, 1/m; default 0, the plane of ``center``), the
         reachable surface of a local-family member
-        (:func:`~gnnmpc_lite.sim.local_family.member_rise`, :func:`~gnnmpc_lite.control.member.member_lift`).
+        (:func:`~gnnmpc_lite.sim.workspace.member_rise`, :func:`~gnnmpc_lite.control.member.member_lift`).
 
     Returns
     -------

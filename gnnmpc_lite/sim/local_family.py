@@ -50,9 +50,9 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["FAMILY_MODEL", "LocalTrunkParams", "N_ATTR", "N_ATTR_PHYS", "N_ATTR_V1", "PHYSICS_FIELDS", "REACH_NODES",
+__all__ = ["FAMILY_MODEL", "LocalTrunkParams", "N_ATTR", "N_ATTR_PHYS", "N_ATTR_V1", "PHYSICS_FIELDS",
            "family_model", "input_map", "is_family_model", "is_member", "local_trunk", "local_trunk_mjcf", "member_model",
-           "member_reach", "member_rise", "node_attributes", "physics_attributes", "rest_states", "segment_ends"]
+           "node_attributes", "physics_attributes", "rest_states", "segment_ends"]
 
 #: The shipped family model (trained on members with M <= 30; ``benchmarks/local_family_training.py``).
 FAMILY_MODEL = Path(__file__).resolve().parents[2] / "data" / "local_trunk_gnn.npz"
@@ -367,51 +367,6 @@ def is_family_model(model) -> bool:
     if cfg.attr_dim == N_ATTR_PHYS:  # the table, then any member's physics
         return bool(np.array_equal(attrs[:, :N_ATTR], node_attributes(m)) and np.all(np.isfinite(attrs)))
     return np.array_equal(attrs, node_attributes(m, cfg.attr_dim))
-
-
-#: Discs of the member on which :func:`member_reach` and :func:`member_rise` are measured (the physics is local:
-#: a larger member's end effector moves as far).
-REACH_NODES = 30
-
-
-def _hold(n_node: int, u, params, seconds: float = 1.0) -> tuple:
-    """Horizontal displacement and rise (m) of the end effector of the ``min(n_node, REACH_NODES)``-disc member
-    holding the input ``u (6,)`` for ``seconds`` from rest."""
-    plant = local_trunk(min(_check_m(n_node), REACH_NODES), params)
-    x0 = plant.reset()
-    x = x0
-    for _ in range(int(round(seconds / plant.dt))):
-        x = plant.step(u)
-    return float(np.linalg.norm(x[-1, :2] - x0[-1, :2])), float(x[-1, 2] - x0[-1, 2])
-
-
-def member_reach(n_node: int, params: LocalTrunkParams | None = None) -> float:
-    """Horizontal end-effector displacement (m) of the member holding every segment's ``x`` input at its bound
-    for 1 s (measured on ``min(M, REACH_NODES)`` discs: the physics is local, so larger members reach as far;
-    ``params`` default ``LocalTrunkParams()``, a plant's own are its ``family_params``)."""
-    p = LocalTrunkParams() if params is None else params
-    u = np.zeros(6)
-    u[0::2] = p.u_max
-    return _hold(n_node, u, p)[0]
-
-
-def member_rise(n_node: int, radius: float, params: LocalTrunkParams | None = None) -> float:
-    r"""Height (m) by which the end effector rises when the last segment's pair alone holds it ``radius`` sideways
-    for 1 s (measured on ``min(M, REACH_NODES)`` discs, like :func:`member_reach`): the plane of a circle of that
-    radius.
-
-    The tip cannot bend at its rest height: the slanted end pieces pull it up quadratically in the input (41 um at
-    a 0.76 mm offset, 5.3 % of that offset; the other segments' pairs raise it more for the same offset), so a
-    path at the rest height leaves an error floor of about that size whatever the model. The lateral offset is
-    linear in the input to well below 1 %, so the input for ``radius`` is the bound's scaled by ``radius`` over the
-    bound's offset. A path whose sideways offset :math:`d` varies (a figure-eight, a step) lies on the surface
-    :math:`z = \mathrm{rise}(d) \approx \mathrm{rise}(R) (d / R)^2`."""
-    p = LocalTrunkParams() if params is None else params
-    u = np.zeros(6)
-    u[4] = p.u_max
-    offset, _ = _hold(n_node, u, p)
-    u[4] = p.u_max * float(radius) / offset
-    return _hold(n_node, u, p)[1]
 
 
 def member_model(model, n_node: int, params: LocalTrunkParams | None = None):

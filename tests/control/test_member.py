@@ -20,7 +20,7 @@ def member():
 
 
 def test_the_radius_is_a_fraction_of_the_reach_and_the_same_from_30_discs_on():
-    from gnnmpc_lite.sim.local_family import member_reach
+    from gnnmpc_lite.sim.workspace import member_reach
 
     reach = member_reach(40)
     assert 1e-3 < reach < 3e-3  # about 1.9 mm: the foundation holds the discs
