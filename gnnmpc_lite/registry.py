@@ -25,7 +25,7 @@ from .sim.local_physics import is_physics_model
 from .sim.sheet_family import SHEET_MODEL, is_sheet_member, is_sheet_model, sheet_model
 
 __all__ = ["NODE_STATE_KINDS", "PlantMismatchError", "check_plant", "controller_for", "default_model",
-           "default_options", "load_any", "offset_free_for", "on_plant"]
+           "default_offset_free", "default_options", "load_any", "offset_free_for", "on_plant"]
 
 #: Model kinds whose state is the plant's node states ``(M, 6)``.
 NODE_STATE_KINDS = ("gnn", "mlp")
@@ -140,20 +140,27 @@ def offset_free_for(model) -> OffsetFree:
     return OffsetFree(mode="state", gain=TRUNK_OFFSET_FREE.gain)
 
 
+def default_offset_free(model, plant, options: RTIOptions) -> bool:
+    """Whether the default controller of ``model`` on ``plant`` with ``options`` tracks offset-free: for a
+    node-state model (GNN, MLP) on the trunk and any plant that is not a member of a family (the local trunk family,
+    the sheet), whose member tuning is stated without it (:mod:`gnnmpc_lite.control.member`). The estimate changes
+    every step, so a step that reuses its prediction (``FAST``) keeps it off. The delay models (Koopman, SSM) keep
+    it off too: with it, Koopman's lifted condenser, which holds a constant prediction, gives way to condensing
+    every step through the lifted state (46 ms against 2 ms per step, ``docs/results/baselines.md``)."""
+    from .control.options import Reuse
+
+    return not (is_member(plant) or is_sheet_member(plant) or getattr(model, "kind", "gnn") not in NODE_STATE_KINDS
+                or isinstance(options.prediction, Reuse))
+
+
 def default_options(model, plant) -> RTIOptions:
     """The controller options ``controller_for`` and ``gnnmpc-lite track`` use when none are given:
     :func:`~gnnmpc_lite.control.options.options_for` (``EXACT``, or ``FAST`` for a GNN on many nodes), with
-    offset-free tracking (:func:`offset_free_for`) for a node-state model (GNN, MLP) on the trunk and any plant that
-    is not a member of a family (the local trunk family, the sheet), whose member tuning is stated without it
-    (:mod:`gnnmpc_lite.control.member`). The estimate changes every step, so a step that reuses its prediction
-    (``FAST``) keeps it off. The delay models (Koopman, SSM) keep it off too: with it, Koopman's lifted condenser,
-    which holds a constant prediction, gives way to condensing every step through the lifted state (46 ms against
-    2 ms per step, ``docs/results/baselines.md``)."""
-    from .control.options import Reuse, options_for
+    offset-free tracking (:func:`offset_free_for`) where :func:`default_offset_free` says so."""
+    from .control.options import options_for
 
     options = options_for(model)
-    if (is_member(plant) or is_sheet_member(plant) or getattr(model, "kind", "gnn") not in NODE_STATE_KINDS
-            or isinstance(options.prediction, Reuse)):
+    if not default_offset_free(model, plant, options):
         return options
     return options.replace(offset_free=offset_free_for(model))
 

@@ -229,7 +229,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="offset-free tracking: a constant disturbance estimated from the prediction errors "
                         "(gnnmpc_lite.control.offset_free, gain TRUNK_OFFSET_FREE) (default: on for a GNN or MLP "
                         "model, off for Koopman and SSM, on a member of a family (local trunk, sheet) and with a "
-                        "step that reuses its prediction (--step fast); gnnmpc_lite.registry.default_options)")
+                        "step that reuses its prediction (--step fast); gnnmpc_lite.registry.default_offset_free)")
     p.add_argument("--force-plant", action="store_true", help=FORCE_PLANT_HELP)
     p.add_argument("--input-weight", type=float, default=None, metavar="R",
                    help="input-level weight r of the OCP instead of TRUNK_TUNING's. For a GNN or MLP model an "

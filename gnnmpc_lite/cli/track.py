@@ -50,10 +50,10 @@ def track_main(args) -> dict:
     the budget of 1 GFLOP of single-thread dgemm, and the reference's size.
     """
     from ..control.member import RADIUS_FRACTION, member_radius, member_reference
-    from ..control.options import Reuse, options_for
+    from ..control.options import options_for
     from ..control.tracking import make_reference, run_tracking
     from ..control.sheet_reference import sheet_radius, sheet_reference
-    from ..registry import controller_for, default_model, default_options, load_any, offset_free_for
+    from ..registry import controller_for, default_model, default_offset_free, load_any, offset_free_for
     from ..sim.local_family import is_member
     from ..sim.sheet_family import is_sheet_member
     from ..timing import gflop_budget_ms
@@ -113,9 +113,8 @@ def track_main(args) -> dict:
         options = options_for(model) if step == "auto" else STEP_PRESETS[step]
         preset = next((name for name, o in STEP_PRESETS.items() if o == options), "custom")
         offset_free = getattr(args, "offset_free", None)
-        if offset_free is None:  # the default (registry.default_options), where the step can carry it
-            offset_free = (default_options(model, plant).offset_free is not None
-                           and not isinstance(options.prediction, Reuse))
+        if offset_free is None:  # the default: on where the step can carry it (registry.default_offset_free)
+            offset_free = default_offset_free(model, plant, options)
         if offset_free:
             options = options.replace(offset_free=offset_free_for(model))
         ctrl = controller_for(model, plant, ref, options=options, **tuning)

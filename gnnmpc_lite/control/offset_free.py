@@ -164,6 +164,8 @@ class OffsetFreeModel:
         self._step = step if callable(step) else (lambda x, u: model.rollout(x, np.asarray(u, float)[None])[-1])
         self.dt, self.nu = float(model.dt), int(model.nu)
         self._frozen = getattr(model, "linearize_frozen", None)
+        sweep = getattr(model, "linearize_rollout", None)  # the one-pass sweep, where it can carry the disturbance
+        self._sweeps = sweep is not None and "offset" in inspect.signature(sweep).parameters
         self._shape = None  # (M, nx), known at the first measurement or prediction
         self.w = None
         self.b = None  # reference correction (M, 3), m
@@ -171,11 +173,10 @@ class OffsetFreeModel:
         self._fresh = None  # the measurement the reference correction has not yet seen
 
     def __getattr__(self, name):  # graph, n_node, kind, ... of the wrapped model
-        if name in ("inner", "settings", "_step"):
+        if name in ("inner", "settings", "_step", "_sweeps"):
             raise AttributeError(name)
         if name == "linearize_rollout":  # the one-pass sweep, where the wrapped model's carries the disturbance
-            sweep = getattr(self.inner, "linearize_rollout", None)
-            if sweep is None or "offset" not in inspect.signature(sweep).parameters:
+            if not self._sweeps:
                 raise AttributeError(name)
             return self._linearize_rollout
         return getattr(self.inner, name)
