@@ -9,9 +9,11 @@ cached in ``--work`` (default ``out/hardware``, git-ignored; delete a file to re
    picks one kind, as ``collect --kind``, or ``per-kind`` the paper's for each model, :data:`PER_KIND`), plus 4
    held-out trajectories of mixed inputs (seed 5000 + i);
 2. models, each selected by a grid on the same validation split (the mean 1 s open-loop end-effector RMSE on the
-   last tenth of the trajectories, :mod:`gnnmpc_lite.baselines.grid`): GNN (:data:`GNN_GRID`, trained from
-   scratch, the paper's hardware network among its points), MLP, Koopman, SSM-orthogonal, SSM-optimal; the grid
-   points and the models train in ``--jobs`` processes;
+   last tenth of the trajectories, :mod:`gnnmpc_lite.baselines.grid`): GNN (``GNN_GRID``, trained from scratch,
+   the paper's hardware network among its points), GNN-memory (the GNN with the actuator memory of
+   :mod:`gnnmpc_lite.gnn.memory`, ``MEMORY_GRID``), each node row's best point also fine-tuned with the rollout
+   loss (``ROLLOUT``), MLP, Koopman, SSM-orthogonal, SSM-optimal; the grid points and the models train in
+   ``--jobs`` processes (:mod:`benchmarks.hardware_training`, every point cached);
 3. Table I on the held-out trajectories (open-loop evidence for what each model misses);
 4. cost weights and the paper's input filter per model, by the same grid (:data:`TUNING_GRID`) on a tuning
    reference (circle of 30 mm, period 8 s) that is not the test reference;
@@ -39,11 +41,10 @@ import numpy as np
 
 from gnnmpc_lite.timing import dgemm_gflops
 
+from benchmarks.hardware_training import GNN_GRID, MEMORY_GRID, ROLLOUT, run_tasks, train_models
 from gnnmpc_lite.control.options import EXACT
 from gnnmpc_lite.control.tracking import PLAIN_TUNING
-from gnnmpc_lite.registry import controller_for, offset_free_for
-from gnnmpc_lite.baselines.files import save_baseline
-from gnnmpc_lite.registry import load_any
+from gnnmpc_lite.registry import controller_for, load_any, offset_free_for
 from gnnmpc_lite.cli.app import HelpFormatter
 from gnnmpc_lite.io import write_atomic
 from gnnmpc_lite.control.tracking import make_reference, run_tracking
@@ -53,16 +54,13 @@ ROOT = Path(__file__).resolve().parents[1]
 PAPER = {"improvement_pct": 63.6, "figure8_mm": {"GNN": 6.25, "Koopman": 23.76, "SSM": 17.15},
          "circle_mm": {"GNN": 3.67, "Koopman": 19.60, "SSM": 15.77}, "solve_ms": {"Koopman": 332, "SSM": 2.9,
                                                                                    "GNN": 9.11}}
-KINDS = (("GNN", "gnn"), ("MLP", "mlp"), ("Koopman", "koopman"), ("SSM-orthogonal", "ssm_orth"),
-         ("SSM-optimal", "ssm_opt"))
-#: GNN structures searched (trained from scratch, ``epochs`` each): the default, a smaller network, and the paper's
-#: hardware network (psi 4 x 50, phi 8 x 250, messages 50: ``GNNConfig.paper_hardware()``). Each row of the
-#: stored grid records its training time.
-GNN_GRID = [dict(), dict(psi_hidden=(32, 32), msg_dim=16, phi_hidden=(64, 64)),
-            dict(psi_hidden=(50,) * 4, msg_dim=50, phi_hidden=(250,) * 8)]
+KINDS = (("GNN", "gnn"), ("GNN-memory", "gnn_memory"), ("MLP", "mlp"), ("Koopman", "koopman"),
+         ("SSM-orthogonal", "ssm_orth"), ("SSM-optimal", "ssm_opt"))
+#: The node models' rows: the GNN-MPC as the paper ran it, and with the actuator memory (not a baseline).
+GNN_ROWS = ("GNN", "GNN-memory")
 #: ``--excitation per-kind``: the training data the paper found best for each model (random walks for the GNN and
-#: Koopman, quasi-periodic inputs for SSM; the MLP, a node-state model like the GNN, takes the GNN's).
-PER_KIND = {"gnn": "random_walk", "mlp": "random_walk", "koopman": "random_walk", "ssm_orth": "quasi_periodic",
+#: Koopman, quasi-periodic inputs for SSM; the MLP and the memory GNN, node-state models like the GNN, take the GNN's).
+PER_KIND = {"gnn": "random_walk", "gnn_memory": "random_walk", "mlp": "random_walk", "koopman": "random_walk", "ssm_orth": "quasi_periodic",
             "ssm_opt": "quasi_periodic"}
 #: Controller settings searched per model on the tuning reference: weights, and the paper's input low-pass
 #: (T_f = 0.24 s) with the reference shifted by 19 steps.
@@ -97,57 +95,6 @@ def collect_data(path, n_traj, seconds, seed, log, kind="mixed", profile=None):
                  progress=lambda d, n, eta: log(f"  collect {path.name}: {d}/{n} ({time.perf_counter() - t0:.0f} s)"))
     plant.close()
     return ds
-
-
-def train_gnn_point(i, train_path, epochs, out, plant, log=print):
-    """Grid point ``i`` of :data:`GNN_GRID` on the baselines' split of the dataset at ``train_path``: trained, saved
-    to ``out`` (stamped with ``plant``) and scored; returns its row (the grid point and ``val_rmse_mm``). A module
-    function of plain arguments, so a worker process runs it as the main one does (the same seeds, one BLAS
-    thread: the same bits)."""
-    from gnnmpc_lite import GNNConfig, GNNDynamics, TrainConfig, fit
-    from gnnmpc_lite.baselines.grid import split, val_score
-    from gnnmpc_lite.data import load_dataset, one_step_samples
-    from gnnmpc_lite.gnn.graph import chain
-    from gnnmpc_lite.io import save_model
-
-    params = GNN_GRID[i]
-    with blas_threads(1):
-        ds = load_dataset(train_path)
-        train, val = split(ds)
-        x, u, y = one_step_samples(train)
-        model = GNNDynamics.init(chain(x.shape[1]), u.shape[1], ds.dt, GNNConfig(**params), seed=0)
-        t0 = time.perf_counter()
-        fit(model, x, u, y, config=TrainConfig(epochs=epochs, seed=0), val=one_step_samples(val), progress=False)
-        score = val_score(model, val)
-    save_model(out, model, plant=plant)
-    seconds = time.perf_counter() - t0
-    log(f"  gnn {params or 'default'}: validation RMSE {score:.3f} mm ({seconds:.0f} s)")
-    return {**{k: list(v) if isinstance(v, tuple) else v for k, v in params.items()}, "val_rmse_mm": score,
-            "train_s": seconds}
-
-
-def train_baseline(kind, train_path, quick, out, plant, log=print):
-    """The baseline ``kind`` selected by its grid (:func:`gnnmpc_lite.baselines.grid.select`) on the dataset at
-    ``train_path``, saved to ``out`` stamped with ``plant``; a module function for the worker processes."""
-    from gnnmpc_lite.baselines.grid import select
-    from gnnmpc_lite.data import load_dataset
-
-    with blas_threads(1):
-        model = select(kind, load_dataset(train_path), log=lambda s: log(f"  {kind}: {s}"), quick=quick)
-    save_baseline(out, model, plant=plant)
-    return None
-
-
-def run_tasks(tasks, jobs: int):
-    """``[fn(*args) for fn, args in tasks]``, in ``jobs`` worker processes when ``jobs > 1`` (the standard library's
-    process pool; every task a module function of plain arguments, so each result is the one a serial run gives)."""
-    if jobs <= 1 or len(tasks) <= 1:
-        return [fn(*args) for fn, args in tasks]
-    from concurrent.futures import ProcessPoolExecutor
-
-    with ProcessPoolExecutor(max_workers=min(jobs, len(tasks))) as pool:
-        futures = [pool.submit(fn, *args) for fn, args in tasks]
-        return [f.result() for f in futures]
 
 
 def run(model, shape, seconds, tuning, offset_free, radius_mm, period, seed, plan_every=20, profile=None):
@@ -268,40 +215,18 @@ def main(argv=None) -> int:
     else:
         sets = {args.excitation: args.work / "hil_train.npz"}
         train_of = {k: sets[args.excitation] for _, k in KINDS}
-    with blas_threads(1):
-        for excitation, path in sets.items():
-            collect_data(path, args.n_traj, args.traj_seconds, TRAIN_SEED, log, excitation, profile)
-        collect_data(eval_path, 2 if args.quick else 4, args.traj_seconds, EVAL_SEED, log, "mixed", profile)
+    collections = [(collect_data, (path, args.n_traj, args.traj_seconds, TRAIN_SEED, print, excitation, profile))
+                   for excitation, path in sets.items()]
+    collections.append((collect_data, (eval_path, 2 if args.quick else 4, args.traj_seconds, EVAL_SEED, print,
+                                       "mixed", profile)))
+    with blas_threads(1):  # one process per dataset (--jobs), each resumable
+        run_tasks(collections, args.jobs)
     from gnnmpc_lite.comparison import format_table, table_one
-    from gnnmpc_lite.io import save_model
 
     wanted = [w.strip().lower() for w in (args.only or "").split(",") if w.strip()]
     kinds = [(lab, k) for lab, k in KINDS if not wanted or any(w in lab.lower() for w in wanted)]
-    paths, grids = {}, {}
-    points = range(1 if args.quick else len(GNN_GRID))
-    tasks, owners = [], []  # the grid points and the models, one process each (--jobs)
-    for label, kind in kinds:
-        paths[label] = args.work / f"hil_{kind}.npz"
-        if paths[label].is_file():
-            continue
-        if kind == "gnn":
-            for i in points:
-                point = args.work / f"hil_gnn_point{i}.npz"
-                tasks.append((train_gnn_point, (i, train_of[kind], args.epochs, point, hil_plant)))
-                owners.append((label, point))
-        else:
-            tasks.append((train_baseline, (kind, train_of[kind], args.quick, paths[label], hil_plant)))
-            owners.append((label, None))
-    if tasks:
-        log(f"training {len(tasks)} grid points and models in {min(args.jobs, len(tasks))} process(es)")
-    rows = run_tasks(tasks, args.jobs)
-    gnn_rows = [(row, point) for (label, point), row in zip(owners, rows) if point is not None]
-    if gnn_rows:  # the GNN: the grid point with the lowest validation RMSE
-        grids["GNN"] = [row for row, _ in gnn_rows]
-        best = min(gnn_rows, key=lambda rp: rp[0]["val_rmse_mm"])[1]
-        from gnnmpc_lite.io import load_model
-
-        save_model(paths["GNN"], load_model(best), plant=hil_plant)
+    paths = {label: args.work / f"hil_{kind}.npz" for label, kind in kinds}
+    grids = train_models(kinds, args.work, train_of, args.epochs, args.quick, args.jobs, hil_plant, log)
     table = table_one([paths[lab] for lab, _ in kinds], eval_path)
     log("Table I on the profile's held-out trajectories (open loop, 1 s, end effector)\n" + format_table(table))
     orth, opt = paths.get("SSM-orthogonal"), paths.get("SSM-optimal")
@@ -362,15 +287,19 @@ def main(argv=None) -> int:
                "excitation": args.excitation,
                "training_data": {k: str(path.name) for k, path in train_of.items()},
                "gnn_epochs": args.epochs, "seconds": args.seconds, "tuning_grid": TUNING_GRID, "gnn_grid": GNN_GRID,
+               "memory_grid": MEMORY_GRID, "rollout": ROLLOUT,
                "paper": PAPER, "ssm_encoder_difference": ssm_diff, "models": {}, "improvement_pct": {}}
-    if "GNN" in results and len(results) > 1:
+    base = {k: r for k, r in results.items() if k not in GNN_ROWS}
+    for gnn_label in [k for k in GNN_ROWS if k in results] if base else []:
+        key = "improvement_pct" if gnn_label == "GNN" else "improvement_pct_memory"
+        summary.setdefault(key, {})
         for c in cases:
-            base = {k: r[c]["mean_error_mm"] for k, r in results.items() if k != "GNN"}
-            best_label = min(base, key=base.get)
-            gnn = results["GNN"][c]["mean_error_mm"]
-            imp = 100.0 * (base[best_label] - gnn) / base[best_label]
-            summary["improvement_pct"][c] = {"pct": imp, "best_baseline": best_label}
-            log(f"GNN-MPC vs the best baseline, {c}: {gnn:.2f} mm vs {base[best_label]:.2f} mm ({best_label}): "
+            err = {k: r[c]["mean_error_mm"] for k, r in base.items()}
+            best_label = min(err, key=err.get)
+            gnn = results[gnn_label][c]["mean_error_mm"]
+            imp = 100.0 * (err[best_label] - gnn) / err[best_label]
+            summary[key][c] = {"pct": imp, "best_baseline": best_label}
+            log(f"{gnn_label}-MPC vs the best baseline, {c}: {gnn:.2f} mm vs {err[best_label]:.2f} mm ({best_label}): "
                 f"{imp:+.1f} % (paper, hardware: 63.6 %)")
     for label, r in results.items():
         summary["models"][label] = {k: v for k, v in r.items() if k != "runs"}

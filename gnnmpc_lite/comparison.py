@@ -2,7 +2,7 @@ r"""Table I: open-loop end-effector RMSE over 1 s on the held-out windows, for e
 
 Every model is scored by the same code, :func:`gnnmpc_lite.data.open_loop_rmse` on
 :func:`gnnmpc_lite.data.windows` of the held-out set (100 windows of 1 s): GNN and MLP roll out the plant's node
-states; the delay models (Koopman, SSM) through :meth:`~gnnmpc_lite.baselines.embedding.DelayModel.plant_view`, starting from the
+states (a memory model its network on the recorded inputs' memory features); the delay models (Koopman, SSM) through :meth:`~gnnmpc_lite.baselines.embedding.DelayModel.plant_view`, starting from the
 window's first measurement with the delays reconstructed from its velocity (:mod:`gnnmpc_lite.baselines.embedding`).
 """
 
@@ -27,6 +27,8 @@ SHIPPED_MODELS = (("GNN", "trunk_gnn.npz"), ("MLP", "trunk_mlp.npz"), ("Koopman"
 def label_of(model) -> str:
     """The Table I row name of a loaded model."""
     kind = getattr(model, "kind", "gnn")
+    if hasattr(model, "feature_dataset"):  # a node model with the actuator memory (gnnmpc_lite.gnn.memory)
+        return {"gnn": "GNN", "mlp": "MLP"}[kind] + " + memory"
     if kind == "ssm":
         return f"SSM ({model.projection} projection)"
     return {"gnn": "GNN", "mlp": "MLP", "koopman": "Koopman"}[kind]
@@ -36,7 +38,7 @@ def table_one(model_paths, data_path, window_s: float = 1.0, plant=None) -> list
     """One row per model file: ``label, file, windows, mean_mm, std_mm, paper`` (paper entry or ``None``) and
     ``rmse_mm (W,)``. A model whose ``dt`` differs from the dataset's is refused by name; with ``plant`` every model
     is first moved onto its graph (:func:`~gnnmpc_lite.registry.on_plant`)."""
-    from .data import load_dataset, open_loop_rmse, windows
+    from .data import load_dataset, open_loop_rmse, open_loop_view, windows
     from .registry import load_any
 
     ds = load_dataset(data_path)
@@ -46,8 +48,10 @@ def table_one(model_paths, data_path, window_s: float = 1.0, plant=None) -> list
         model = load_any(path, plant)
         if not same_period(model.dt, ds.dt):
             raise ValueError(f"model {path} has dt={model.dt} s but dataset {data_path} has dt={ds.dt} s")
-        view = model.plant_view() if hasattr(model, "plant_view") else model
-        e = 1e3 * open_loop_rmse(view, xs, us)
+        view, (xw, uw) = open_loop_view(model), (xs, us)
+        if hasattr(model, "feature_dataset"):  # a memory model: its network on the features of the recorded inputs
+            xw, uw = windows(model.feature_dataset(ds), int(round(window_s / ds.dt)))
+        e = 1e3 * open_loop_rmse(view, xw, uw)
         label = label_of(model)
         rows.append({"label": label, "file": Path(path).name, "windows": int(e.size), "mean_mm": float(e.mean()),
                      "std_mm": float(e.std()), "paper": PAPER_TABLE_I.get(label), "rmse_mm": e})

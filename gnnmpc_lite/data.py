@@ -34,7 +34,7 @@ DEFAULT_EVAL = DATA_DIR / "trunk_eval.npz"
 
 __all__ = [
     "DATA_DIR", "DEFAULT_EVAL", "DEFAULT_MODEL", "DEFAULT_TRAIN", "Dataset", "collect", "evaluate_rmse_mm",
-    "load_dataset", "one_step_samples", "open_loop_rmse", "windows"
+    "load_dataset", "one_step_samples", "open_loop_rmse", "open_loop_view", "windows"
 ]
 
 DATASET_FORMAT = "gnnmpc-lite/dataset"
@@ -251,6 +251,15 @@ def open_loop_rmse(model, xs, us, node: int = -1) -> np.ndarray:
         err = pred[1:, node, :3] - xs[w, 1:, node, :3]
         out[w] = np.sqrt(np.mean(np.sum(err**2, axis=-1)))
     return out
+
+
+def open_loop_view(model):
+    """What :func:`~gnnmpc_lite.data.open_loop_rmse` rolls out for ``model``: the model itself (GNN, MLP), a delay
+    model's plant view, or a memory model's network (on the memory features of the recorded inputs, so the memory
+    at a window's start is the one the inputs before it left: :meth:`~gnnmpc_lite.gnn.memory.InputMemory.feature_dataset`)."""
+    if hasattr(model, "plant_view"):
+        return model.plant_view()
+    return model.inner if hasattr(model, "feature_dataset") else model
 
 
 def evaluate_rmse_mm(model_path, data_path, window_s: float = 1.0) -> np.ndarray:

@@ -174,7 +174,9 @@ def save_model(path, model: GNNDynamics, report=None, plant=None) -> Path:
     ----------
     path : str or Path
         Target file (parent directories are created).
-    model : GNNDynamics
+    model : GNNDynamics or InputMemory
+        A memory model (:mod:`gnnmpc_lite.gnn.memory`) is stored as its network and the JSON entry ``memory``
+        (its rate); :func:`load_model` gives it back.
     report : StabilityReport, optional
         Stored as the JSON entry ``report`` (:func:`load_report` reads it back; :func:`load_model` ignores it).
     plant : PlantStamp, optional
@@ -184,8 +186,11 @@ def save_model(path, model: GNNDynamics, report=None, plant=None) -> Path:
     -------
     Path
     """
+    memory = None
+    if type(model).__name__ == "InputMemory":  # a memory model: its network, and the memory's rate
+        memory, model = {"rate": model.rate}, model.inner
     if not isinstance(model, GNNDynamics):
-        raise TypeError(f"`model` must be a GNNDynamics, got {type(model).__name__}")
+        raise TypeError(f"`model` must be a GNNDynamics or an InputMemory of one, got {type(model).__name__}")
     cfg = model.config
     cfg_dict = {"psi_hidden": cfg.psi_hidden, "msg_dim": cfg.msg_dim, "phi_hidden": cfg.phi_hidden}
     if cfg.attr_dim or cfg.rest_offset:  # written only when used: older readers load today's files unchanged
@@ -197,6 +202,8 @@ def save_model(path, model: GNNDynamics, report=None, plant=None) -> Path:
     }
     for name in Normalization.FIELDS:
         arrays[f"norm_{name}"] = getattr(model.norm, name)
+    if memory is not None:
+        arrays["memory"] = np.array(json.dumps(memory))
     if model.node_attr is not None:
         arrays["node_attr"] = model.node_attr
     if model.node_rest is not None:
@@ -297,7 +304,8 @@ def update_model_file(path, *, report=None, plant=None) -> Path:
 
 
 def load_model(path) -> GNNDynamics:
-    """Load a model written by :func:`save_model`; the result predicts bit-identically to the saved one.
+    """Load a model written by :func:`save_model`; the result predicts bit-identically to the saved one (an
+    :class:`~gnnmpc_lite.gnn.memory.InputMemory` when the file holds a memory model).
 
     Raises
     ------
@@ -334,6 +342,13 @@ def load_model(path) -> GNNDynamics:
                  and model.psi.n_out == config.msg_dim)
     if not widths_ok:
         raise ValueError(f"{path}: stored weights do not match the stored architecture {config}")
+    if "memory" in a:  # a memory model (gnnmpc_lite.gnn.memory): the network behind its actuator memory
+        from .gnn.memory import InputMemory
+
+        try:
+            return InputMemory(model, json.loads(read_scalar(a, "memory", path, "U"))["rate"])
+        except (KeyError, TypeError, ValueError, json.JSONDecodeError) as exc:
+            raise ValueError(f"{path}: malformed memory entry: {exc!r}") from exc
     return model
 
 

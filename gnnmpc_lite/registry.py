@@ -15,10 +15,12 @@ model that cannot be moved (a baseline, a GNN of another graph without the famil
 from __future__ import annotations
 
 from .control.member import member_controller
+from .control.memory_state import memory_controller
 from .control.offset_free import OffsetFree
 from .control.options import Hooks, RTIOptions
 from .control.tracking import TRUNK_OFFSET_FREE, trunk_controller
 from .data import DEFAULT_MODEL
+from .gnn.memory import InputMemory
 from .io import load_model, model_kind
 from .sim.local_family import FAMILY_MODEL, is_family_model, is_member, member_model
 from .sim.local_physics import is_physics_model
@@ -176,13 +178,19 @@ def controller_for(model, plant, reference, *, options: RTIOptions | None = None
     :math:`C z` (Koopman) or on the Gauss-Newton output (SSM). ``lifted_fast`` (Koopman only): condense once instead
     of every step (off with offset-free tracking, whose disturbance the constant prediction cannot see).
 
+    A memory model (:class:`~gnnmpc_lite.gnn.memory.InputMemory`) gets
+    :func:`~gnnmpc_lite.control.memory_state.memory_controller`: the trunk OCP on the node states, the memory kept
+    from the applied inputs.
+
     Returns
     -------
-    SQPRTIController or DelayStateController
+    SQPRTIController, DelayStateController or MemoryStateController
         Anything :func:`~gnnmpc_lite.control.tracking.run_tracking` drives.
     """
     if options is None:
         options = default_options(model, plant)
+    if isinstance(model, InputMemory):  # node states and the actuator memory the controller keeps
+        return memory_controller(model, plant, reference, options=options, hooks=hooks, **tuning)
     if getattr(model, "kind", "gnn") in NODE_STATE_KINDS:
         if is_member(plant) or is_sheet_member(plant):
             return member_controller(model, plant, reference, options, hooks=hooks, **tuning)

@@ -17,21 +17,20 @@ r"""MPC for every model kind: the controllers behind ``gnnmpc-lite track --model
 
 :class:`DelayStateController` wraps the inner :class:`~gnnmpc_lite.control.controller.SQPRTIController` of a delay model: it
 turns each plant measurement (``(M, 6)``) into the model's state with the true past measurements (the delay
-buffer), hands the plant reference to the model's coordinates, and offers the face
-:func:`~gnnmpc_lite.control.tracking.run_tracking` uses (``step``, ``reset``, ``set_reference``, ``plan_states``,
-``timings``, ``statuses``, ``failures``, ``ocp``), so the tracking loop runs it unchanged. Its step times include
-the encoding.
+buffer) and hands the plant reference to the model's coordinates; :class:`~gnnmpc_lite.control.encoded.EncodedStateController`
+gives it the face :func:`~gnnmpc_lite.control.tracking.run_tracking` uses, so the tracking loop runs it unchanged.
+Its step times include the encoding.
 """
 
 from __future__ import annotations
 
-import time
 from collections import deque
 
 import numpy as np
 
 from .._checks import reject_unknown
 from ..control.controller import SQPRTIController
+from ..control.encoded import EncodedStateController
 from ..ocp import OCP
 from ..control.options import EXACT, Hooks, RTIOptions
 from ..control.tracking import TRUNK_TUNING, warm_solver
@@ -39,7 +38,7 @@ from ..control.tracking import TRUNK_TUNING, warm_solver
 __all__ = ["DelayStateController", "delay_state_controller"]
 
 
-class DelayStateController:
+class DelayStateController(EncodedStateController):
     """A delay model's MPC on the plant's measurements (module docstring).
 
     Parameters
@@ -51,44 +50,18 @@ class DelayStateController:
         Output weights per stage for the Gauss-Newton cost (SSM); ``None`` for Koopman (weights in ``inner.ocp``).
     """
 
+    state_name = "delay state"
+
     def __init__(self, model, inner: SQPRTIController, q_output=None):
-        self.model, self.inner = model, inner
+        super().__init__(inner)
+        self.model = model
         self.q_output = None if q_output is None else np.sqrt(np.asarray(q_output, dtype=float))
         self._hist = deque(maxlen=max(model.delays, 1))
         self._y_ref = None
-        self.encode_times = deque(maxlen=inner.history)  # aligned with the inner controller's kept steps
 
-    # ------------------------------------------------------------------ run_tracking's face
-    @property
-    def ocp(self) -> OCP:
-        """The inner controller's template OCP (model coordinates)."""
-        return self.inner.ocp
-
-    @property
-    def timings(self) -> dict:
-        """The inner step times with the encoding added to ``total`` and ``cpu``."""
-        t = self.inner.timings
-        enc = np.asarray(self.encode_times)[-t["total"].size:] if t["total"].size else np.zeros(0)
-        if enc.size == t["total"].size:
-            t["total"] = t["total"] + enc
-            t["cpu"] = t["cpu"] + enc
-        return t
-
-    @property
-    def statuses(self) -> list:
-        """QP status per step."""
-        return self.inner.statuses
-
-    @property
-    def failures(self) -> int:
-        """Failed QPs so far."""
-        return self.inner.failures
-
-    def reset(self) -> None:
-        """Reset the inner controller and forget the delay buffer."""
-        self.inner.reset()
+    def forget(self) -> None:
+        """Forget the delay buffer."""
         self._hist.clear()
-        self.encode_times.clear()
 
     def set_reference(self, reference) -> None:
         """Track the end-effector path of ``reference`` (a ``Reference`` on the plant's nodes)."""
@@ -102,25 +75,18 @@ class DelayStateController:
             z_ref = np.zeros((x.shape[0], 1, self.model.nx))
         self.inner.set_reference(z_ref)
 
-    def state(self, x) -> np.ndarray:
+    def encode(self, x) -> np.ndarray:
         """The model state ``(1, nx)`` of measurement ``x (M, 6)`` with the buffered past measurements."""
         d = self.model.delays
         history = np.array(self._hist) if d and len(self._hist) == d else None
         return self.model.encode(x, history)
 
-    def step(self, x) -> np.ndarray:
-        """Measurement ``x (M, 6)`` -> input ``(nu,)`` (finite, within bounds: the inner controller's guarantee;
-        a non-finite measurement is passed on as a non-finite state, which the inner controller refuses)."""
-        t0 = time.perf_counter()
-        x = np.asarray(x, dtype=float)
-        if np.all(np.isfinite(x)):
-            z = self.state(x)
-            if self.model.delays:
-                self._hist.appendleft(x.copy())
-        else:
-            z = np.full((1, self.model.nx), np.nan)
-        self.encode_times.append(time.perf_counter() - t0)
-        return self.inner.step(z)
+    state = encode
+
+    def applied(self, x, u) -> None:
+        """Buffer the measurement ``x`` for the next steps' delays."""
+        if self.model.delays:
+            self._hist.appendleft(x.copy())
 
     def plan_states(self, x0=None):
         """The plan's predicted end effector as ``(N+1, M, 6)`` (node ``M-1`` positions; NaN elsewhere)."""

@@ -20,7 +20,7 @@ import time
 
 import numpy as np
 
-from ..data import Dataset, load_dataset, open_loop_rmse, windows
+from ..data import Dataset, load_dataset, open_loop_rmse, open_loop_view, windows
 
 __all__ = ["GRIDS", "KINDS", "split", "val_score", "select"]
 
@@ -51,8 +51,10 @@ def split(ds: Dataset) -> tuple[Dataset, Dataset]:
 
 def val_score(model, val: Dataset, window_s: float = 1.0) -> float:
     """Mean 1 s open-loop end-effector RMSE (mm) on the validation windows (``inf`` if a prediction diverges)."""
+    if hasattr(model, "feature_dataset"):  # a memory model: its network on the memory features (Table I's rule)
+        val = model.feature_dataset(val)
     xs, us = windows(val, int(round(window_s / val.dt)))
-    view = model.plant_view() if hasattr(model, "plant_view") else model
+    view = open_loop_view(model)
     with np.errstate(all="ignore"):
         e = 1e3 * open_loop_rmse(view, xs, us)
     return float(np.mean(e)) if np.all(np.isfinite(e)) else float("inf")

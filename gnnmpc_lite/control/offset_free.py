@@ -12,6 +12,8 @@ disturbance :math:`d` and estimates it from measurements:
                         (w^i)_i & \text{mode "state" (any additive per-node disturbance)} \end{cases}
 
 with :math:`w \in \mathbb R^{M \times n_w}` (``n_w = 3`` velocity increments in m/s per step, or ``n_w = n_x``).
+In mode "velocity" a node state longer than :math:`[p, v]` (a memory model's actuator estimate,
+:mod:`gnnmpc_lite.gnn.memory`) gets no disturbance beyond its first six entries.
 The "velocity" form respects the models' integrator (:math:`p_{k+1} = p_k + \Delta t\, v_{k+1}`), so a constant
 force changes the velocity and, through it, the position. After the input :math:`u(t)` is known the one-step
 prediction :math:`\hat x(t+1) = F(x(t), u(t)) + D w` is stored; when :math:`x(t+1)` is measured the estimate
@@ -194,8 +196,9 @@ class OffsetFreeModel:
             return
         m, nx = shape
         s = self.settings
-        if s.mode == "velocity" and nx != 6:
-            raise ValueError(f"`mode='velocity'` needs node states [p (3), v (3)], got nx={nx}; use mode='state'")
+        if s.mode == "velocity" and nx < 6:
+            raise ValueError(f"`mode='velocity'` needs node states that start with [p (3), v (3)], got nx={nx}; use "
+                             "mode='state'")
         if s.nodes is not None and (min(s.nodes) < -m or max(s.nodes) >= m):
             raise ValueError(f"`nodes` must be node indices in [0, {m - 1}], got {list(s.nodes)}")
         self._shape = (m, nx)
@@ -208,8 +211,9 @@ class OffsetFreeModel:
         r""":math:`D w`, the per-step additive state disturbance ``(M, nx)`` (zeros before the first measurement)."""
         if self.w is None:
             return 0.0
-        if self.settings.mode == "velocity":
-            return np.concatenate([self.dt * self.w, self.w], axis=1)
+        if self.settings.mode == "velocity":  # zero beyond [p, v] (a memory model's actuator state is known)
+            m, nx = self._shape
+            return np.concatenate([self.dt * self.w, self.w, np.zeros((m, nx - 6))], axis=1)
         return self.w.copy()
 
     def reset(self) -> None:
@@ -227,7 +231,7 @@ class OffsetFreeModel:
             return
         e = x - self._pred
         if self.settings.mode == "velocity":  # least squares of e onto (dt I, I) per node
-            delta = (self.dt * e[:, :3] + e[:, 3:]) / (1.0 + self.dt ** 2)
+            delta = (self.dt * e[:, :3] + e[:, 3:6]) / (1.0 + self.dt ** 2)
         else:
             delta = e
         self.w += self.settings.gain * self._mask * delta

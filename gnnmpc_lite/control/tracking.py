@@ -201,11 +201,12 @@ class TrackingResult:
 
 def controller_label(controller) -> str:
     """A short name of what ``controller`` runs, for plots and reports: ``"SQP-RTI"`` (:class:`SQPRTIController`),
-    ``"linear MPC (lifted)"`` (the Koopman MPC), with ``" on the delay state"`` for a delay-embedded model's wrapper;
-    else ``controller.label`` if it has one, or its class name."""
+    ``"linear MPC (lifted)"`` (the Koopman MPC), with ``" on the delay state"`` (``"memory state"``) for the wrapper of
+    a delay-embedded (memory) model, :class:`~gnnmpc_lite.control.encoded.EncodedStateController`; else
+    ``controller.label`` if it has one, or its class name."""
     inner = getattr(controller, "inner", None)
     if inner is not None and inner is not controller:
-        return f"{controller_label(inner)} on the delay state"
+        return f"{controller_label(inner)} on the {getattr(controller, 'state_name', 'delay state')}"
     label = getattr(controller, "label", None)
     if isinstance(label, str) and label:
         return label

@@ -181,15 +181,22 @@ def test_ablation_rows_switch_off_exactly_the_named_effect():
 
 
 def test_table_two_quick_run_assembles_every_model_and_the_improvement(tmp_path):
-    """benchmarks.hardware_table --quick (the CI version of Table II): collection through the robot, five models,
-    the runs and the table; the stored improvement is the table's own figures put into the formula."""
+    """benchmarks.hardware_table --quick (the CI version of Table II): collection through the robot, six models (the
+    memory GNN among them, each node row with its rollout fine-tuning), the runs and the table; the stored improvement is the table's own figures put into the formula."""
     import json
 
-    from benchmarks.hardware_table import KINDS, RUN_SEED, TRAIN_SEED, main
+    from benchmarks.hardware_table import GNN_ROWS, KINDS, RUN_SEED, TRAIN_SEED, main
+    from gnnmpc_lite.gnn.memory import InputMemory
+    from gnnmpc_lite.io import load_model
 
     out = tmp_path / "table.json"
     assert main(["--quick", "--work", str(tmp_path / "work"), "--json", str(out)]) == 0
     rec = json.loads(out.read_text())
+    assert isinstance(load_model(tmp_path / "work" / "quick" / "hil_gnn_memory.npz"), InputMemory)
+    for lab in GNN_ROWS:  # one one-step point and its rollout fine-tuning, each with its row
+        grid = rec["models"][lab]["grid_models"]
+        assert len(grid) == 2 and "rollout" in grid[1] and all(np.isfinite(g["val_rmse_mm"]) for g in grid)
+    assert rec["models"]["GNN-memory"]["grid_models"][0]["memory"] == 1.0
     labels = [lab for lab, _ in KINDS]
     assert list(rec["models"]) == labels and rec["missing"] == []
     assert rec["seeds"]["train"] == TRAIN_SEED and rec["seeds"]["runs"] == RUN_SEED
@@ -200,11 +207,12 @@ def test_table_two_quick_run_assembles_every_model_and_the_improvement(tmp_path)
             assert np.isfinite(s["mean_error_mm"]) and 0 < s["mean_error_mm"] <= s["max_error_mm"]
             assert s["rejected_frames"] >= 0
     for c in cases:
-        base = {lab: rec["models"][lab][c]["mean_error_mm"] for lab in labels[1:]}
+        base = {lab: rec["models"][lab][c]["mean_error_mm"] for lab in labels if lab not in GNN_ROWS}
         best = min(base, key=base.get)
-        gnn = rec["models"]["GNN"][c]["mean_error_mm"]
-        assert rec["improvement_pct"][c]["best_baseline"] == best
-        assert rec["improvement_pct"][c]["pct"] == pytest.approx(100 * (base[best] - gnn) / base[best], rel=1e-12)
+        for lab, key in (("GNN", "improvement_pct"), ("GNN-memory", "improvement_pct_memory")):
+            gnn = rec["models"][lab][c]["mean_error_mm"]
+            assert rec[key][c]["best_baseline"] == best
+            assert rec[key][c]["pct"] == pytest.approx(100 * (base[best] - gnn) / base[best], rel=1e-12)
 
 
 class ScriptedFrames:
@@ -366,7 +374,7 @@ def test_a_profile_file_replaces_fields_by_name_and_keys_its_own_cache(tmp_path)
 def test_a_grid_point_trained_in_a_worker_process_is_the_serial_one(tmp_path):
     """``bench hardware_table --jobs``: a GNN grid point trained in a worker process of the pool gives the bits of the
     same point trained in this process (same seeds, one BLAS thread), and the pool returns the rows in task order."""
-    from benchmarks.hardware_table import run_tasks, train_gnn_point
+    from benchmarks.hardware_training import GNN_GRID, run_tasks, train_gnn_point
     from gnnmpc_lite.data import _save
     from gnnmpc_lite.fingerprint import plant_fingerprint
     from gnnmpc_lite.io import load_model
@@ -377,21 +385,25 @@ def test_a_grid_point_trained_in_a_worker_process_is_the_serial_one(tmp_path):
     data = tmp_path / "d.npz"
     _save(data, x, rng.standard_normal((6, 120, 6)), np.arange(6), 0.01, {"kind": "synthetic"})
     stamp = plant_fingerprint("hil")
-    serial = train_gnn_point(1, data, 2, tmp_path / "serial.npz", stamp, log=lambda s: None)
-    pooled = run_tasks([(train_gnn_point, (1, data, 2, tmp_path / "pooled.npz", stamp)),
-                        (train_gnn_point, (1, data, 1, tmp_path / "other.npz", stamp))], jobs=2)
+    serial = train_gnn_point(GNN_GRID[1], data, 2, tmp_path / "serial.npz", stamp, log=lambda s: None)
+    pooled = run_tasks([(train_gnn_point, (GNN_GRID[1], data, 2, tmp_path / "pooled.npz", stamp)),
+                        (train_gnn_point, (GNN_GRID[1], data, 1, tmp_path / "other.npz", stamp))], jobs=2)
     untimed = lambda row: {k: v for k, v in row.items() if k != "train_s"}  # noqa: E731
     assert untimed(pooled[0]) == untimed(serial) and pooled[0]["train_s"] > 0
     assert untimed(pooled[1]) != untimed(serial)  # in task order: the 1-epoch point scores differently
     a, b = load_model(tmp_path / "serial.npz"), load_model(tmp_path / "pooled.npz")
     for wa, wb in zip(a.phi.weights + a.psi.weights, b.phi.weights + b.psi.weights):
         np.testing.assert_array_equal(wa, wb)
+    before = (tmp_path / "serial.npz").stat().st_mtime_ns
+    again = train_gnn_point(GNN_GRID[1], data, 2, tmp_path / "serial.npz", stamp, log=lambda s: None)
+    assert again == serial and (tmp_path / "serial.npz").stat().st_mtime_ns == before  # cached: not retrained
 
 
 def test_the_paper_protocol_is_in_the_grid_and_the_data():
     """Issue 33's protocol in the benchmark: the paper's hardware GNN is a grid point, and ``--excitation per-kind``
     trains the GNN and Koopman on random walks and SSM on quasi-periodic inputs."""
-    from benchmarks.hardware_table import GNN_GRID, KINDS, PER_KIND
+    from benchmarks.hardware_table import KINDS, PER_KIND
+    from benchmarks.hardware_training import GNN_GRID
     from gnnmpc_lite import GNNConfig
 
     paper = GNNConfig.paper_hardware()
