@@ -5,9 +5,10 @@ cached in ``--work`` (default ``out/hardware``, git-ignored; delete a file to re
 
 1. data: ``gnnmpc-lite collect --plant hil`` (the ``hil`` profile, :mod:`gnnmpc_lite.hardware.profile`, through
    ``TrunkRobot``, the fake XM540 bus, MuJoCo and the faulty mocap with its outlier gate): ``--n-traj``
-   trajectories of ``--traj-seconds`` s, mixed random-walk and quasi-periodic inputs (seed 1000 + i; ``--excitation``
-   picks one kind, as ``collect --kind``, or ``per-kind`` the paper's for each model, :data:`PER_KIND`), plus 4
-   held-out trajectories of mixed inputs (seed 5000 + i);
+   trajectories of ``--traj-seconds`` s (seed 1000 + i) of the inputs the paper found best for each model
+   (``--excitation per-kind``, the default, :data:`PER_KIND`: random walks for the node models and Koopman,
+   quasi-periodic inputs for SSM; ``mixed`` one set of both kinds for all, or one kind, as ``collect --kind``), plus
+   4 held-out trajectories of mixed inputs (seed 5000 + i); one process per dataset;
 2. models, each selected by a grid on the same validation split (the mean 1 s open-loop end-effector RMSE on the
    last tenth of the trajectories, :mod:`gnnmpc_lite.baselines.grid`): GNN (``GNN_GRID``, trained from scratch,
    the paper's hardware network among its points), GNN-memory (the GNN with the actuator memory of
@@ -157,11 +158,13 @@ def main(argv=None) -> int:
     parser.add_argument("--n-traj", type=int, default=50, help="training trajectories (the paper's protocol)")
     parser.add_argument("--traj-seconds", type=float, default=20.0, help="seconds per trajectory (the paper's protocol)")
     parser.add_argument("--epochs", type=int, default=40, help="GNN training epochs per grid point")
-    parser.add_argument("--excitation", choices=("mixed", "random_walk", "quasi_periodic", "per-kind"), default="mixed",
-                        help="inputs of the training trajectories (the held-out ones stay mixed); the paper found "
-                             "random walks best for the GNN on hardware and quasi-periodic inputs for SSM; "
-                             "per-kind: each model on the paper's choice (PER_KIND). A choice other than mixed is "
-                             "cached in a subfolder of --work named after it")
+    parser.add_argument("--excitation", choices=("per-kind", "mixed", "random_walk", "quasi_periodic"),
+                        default="per-kind",
+                        help="inputs of the training trajectories (the held-out ones stay mixed): per-kind (the "
+                             "paper's protocol, the default) trains each model on the kind the paper found best for "
+                             "it (PER_KIND: random walks for the GNN and Koopman, quasi-periodic inputs for SSM); "
+                             "mixed trains all on one set of both kinds; a choice other than mixed is cached in a "
+                             "subfolder of --work named after it")
     parser.add_argument("--seconds", type=float, default=10.0, help="seconds of each Table II run (one period)")
     parser.add_argument("--tune-seconds", type=float, default=3.0, help="seconds of each tuning run")
     parser.add_argument("--only", default=None, help="only the models whose label contains one of these comma-separated texts (their runs are cached; "

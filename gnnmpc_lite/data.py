@@ -272,5 +272,7 @@ def evaluate_rmse_mm(model_path, data_path, window_s: float = 1.0) -> np.ndarray
     model, ds = load_model(model_path), load_dataset(data_path)
     if not same_period(model.dt, ds.dt):
         raise ValueError(f"model {model_path} has dt={model.dt} s but dataset {data_path} has dt={ds.dt} s")
+    if hasattr(model, "feature_dataset"):  # a memory model: its network on the recorded inputs' memory features
+        ds = model.feature_dataset(ds)
     xs, us = windows(ds, int(round(window_s / ds.dt)))
-    return 1e3 * open_loop_rmse(model, xs, us)
+    return 1e3 * open_loop_rmse(open_loop_view(model), xs, us)

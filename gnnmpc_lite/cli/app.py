@@ -288,6 +288,10 @@ def build_parser() -> argparse.ArgumentParser:
                         "the linearization at rest outside --stability-bound (gnnmpc_lite.train.penalty); 0 = off")
     p.add_argument("--stability-bound", type=float, default=1.0,
                    help="radius b of the stability penalty: eigenvalues at rest with modulus above b pay")
+    p.add_argument("--memory", type=float, default=None, metavar="RATE",
+                   help="train a memory model (gnnmpc_lite.gnn.memory): every node's state carries a filter of the "
+                        "applied inputs, z+ = (1 - RATE) z + RATE u, and the network sees [u, u - z]; RATE in (0, 1], "
+                        "1 keeps the last input (default: no memory)")
     p.add_argument("--init", type=Path, default=None,
                    help="continue from this GNN model file (its weights and normalisation) instead of a fresh model "
                         "(default: fresh weights from --seed)")

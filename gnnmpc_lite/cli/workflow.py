@@ -115,15 +115,21 @@ def cmd_train(args) -> int:
     if held is not ds and (held.x.shape[-2:] != ds.x.shape[-2:] or held.u.shape[-1] != ds.u.shape[-1]):
         raise ValueError(f"--eval {args.eval} has {held.x.shape[-2]} nodes and {held.u.shape[-1]} inputs but --data "
                          f"has {ds.x.shape[-2]} nodes and {ds.u.shape[-1]} inputs")
+    rate = getattr(args, "memory", None)
+    plant = None if args.plant is None else _matching(plant_for_structure(args), ds.x.shape[-2], ds.u.shape[-1], ds.dt)
+    if rate is not None:  # a memory model: its network trains on the memory features of the recorded inputs
+        from ..gnn.memory import memory_dataset
+
+        ds, held = memory_dataset(ds, rate), (None if held is ds else memory_dataset(held, rate))
+        held = ds if held is None else held
     x, u, y = one_step_samples(ds)
-    plant = None if args.plant is None else _matching(plant_for_structure(args), ds.x.shape[-2], u.shape[1], ds.dt)
     stamp = _training_plant(args, ds)
     graph = chain(x.shape[1]) if plant is None else plant.graph
     init = getattr(args, "init", None)
     if init is None:
         model = GNNDynamics.init(graph, u.shape[1], ds.dt, GNNConfig(), seed=args.seed)
     else:
-        model = _init_model(init, ds.x.shape[-2], u.shape[1], ds.dt)
+        model = _init_model(init, ds.x.shape[-2], u.shape[1], ds.dt, rate)
     cfg = TrainConfig(epochs=args.epochs, seed=args.seed, batch_size=args.batch_size, lr=args.lr,
                       rollout_steps=args.rollout_steps, rollout_weight=args.rollout_weight,
                       stability_weight=getattr(args, "stability_weight", 0.0),
@@ -146,6 +152,10 @@ def cmd_train(args) -> int:
     report = _dated(stability_report(model, rest, x_held, u_held),
                     f"the validation trajectories of {Path(args.data).name} ({n_val} trajectories)" if held is ds
                     else f"{Path(args.eval).name} ({held.n_traj} trajectories)")
+    if rate is not None:
+        from ..gnn.memory import InputMemory
+
+        model = InputMemory(model, rate)
     save_model(args.out, model, report=report, plant=stamp)
     rows = zip(hist.epoch, hist.train_loss, hist.val_loss, hist.lr, hist.elapsed)
     text = "epoch,train_loss,val_loss,lr,elapsed_s\n" + "".join(f"{e},{a:.6e},{b:.6e},{c:.3e},{d:.1f}\n"
@@ -195,13 +205,19 @@ def _dated(report, data: str):
                                computed=datetime.now(timezone.utc).isoformat(timespec="seconds"))
 
 
-def _init_model(path, n_node: int, nu: int, dt: float):
-    """``train --init``: the GNN model at ``path``, checked against the dataset's nodes, inputs and period."""
+def _init_model(path, n_node: int, nu: int, dt: float, rate=None):
+    """``train --init``: the GNN model at ``path``, checked against the dataset's nodes, inputs and period (a memory
+    model's network, when ``--memory RATE`` asks for the same memory)."""
     from ..io import load_model
 
     if not Path(path).is_file():
         raise FileNotFoundError(f"--init: no such model file: {path}")
     model = load_model(path)
+    has = getattr(model, "rate", None)
+    if has != rate:
+        raise ValueError(f"--init {path} is {'a model without a memory' if has is None else f'a memory model of rate {has:g}'} "
+                         f"but --memory is {'not given' if rate is None else f'{rate:g}'}: they must agree")
+    model = model.inner if has is not None else model
     if (model.graph.n_node, model.nu) != (n_node, nu) or not same_period(model.dt, dt):
         raise ValueError(f"--init {path} has M={model.graph.n_node} nodes, nu={model.nu}, dt={model.dt} s but --data "
                          f"has M={n_node}, nu={nu}, dt={dt} s")

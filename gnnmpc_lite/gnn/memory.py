@@ -138,6 +138,11 @@ class InputMemory:
         """Number of plant nodes ``M``."""
         return int(self.inner.graph.n_node)
 
+    def with_forward_dtype(self, dtype: str) -> "InputMemory":
+        """The same memory model predicting in ``dtype`` (the network's
+        :meth:`~gnnmpc_lite.gnn.model.GNNDynamics.with_forward_dtype`; the fast step's ``precision``)."""
+        return InputMemory(self.inner.with_forward_dtype(dtype), self.rate)
+
     # ------------------------------------------------------------------ states
     def augment(self, x, z) -> np.ndarray:
         """The model state ``(..., M, 6 + nu)`` of node states ``x (..., M, 6)`` and the memory ``z (..., nu)``."""

@@ -176,3 +176,34 @@ def test_a_mocap_error_mid_run_exits_2_with_the_message_and_the_torque_off(monke
     plant = box["plant"]
     assert plant.robot.mocap.reads > 5 and not plant.robot.entered
     assert [s.torque_enabled for s in plant.bridge.servos] == [False] * 6
+
+
+def test_a_memory_model_trains_evaluates_and_tracks_from_the_cli(tmp_path, capsys):
+    """``train --memory RATE`` writes a memory model; ``evaluate`` scores its network on the recorded inputs' memory
+    features (the same figure as the library's Table I scorer), ``track`` runs its controller; a mismatched
+    ``--init`` and an impossible rate are refused by name."""
+    from gnnmpc_lite.comparison import table_one
+    from gnnmpc_lite.gnn.memory import InputMemory
+    from gnnmpc_lite.io import load_model
+
+    data, model = tmp_path / "d.npz", tmp_path / "m.npz"
+    assert main(["collect", "--out", str(data), "--n-traj", "2", "--seconds", "1", "--seed", "3"]) == 0
+    assert main(["train", "--data", str(data), "--out", str(model), "--epochs", "1", "--memory", "0.5"]) == 0
+    loaded = load_model(model)
+    assert isinstance(loaded, InputMemory) and loaded.rate == 0.5 and loaded.inner.nu == 12
+    capsys.readouterr()
+    assert main(["evaluate", "--model", str(model), "--data", str(data)]) == 0
+    row = capsys.readouterr().out.splitlines()[-1]
+    want = table_one([model], data)[0]
+    assert row.startswith("m.npz") and want["label"] == "GNN + memory" and f"{want['mean_mm']:.2f}" in row
+    assert main(["track", "--model", str(model), "--seconds", "0.5", "--no-offset-free"]) == 0
+    import json
+
+    out = capsys.readouterr().out
+    summary = json.loads(out[out.index("{"):out.rindex("}") + 1])
+    assert np.isfinite(summary["mean_error_mm"]) and summary["nodes"] == 4
+    assert main(["train", "--data", str(data), "--out", str(tmp_path / "n.npz"), "--epochs", "1",
+                 "--init", str(model)]) == 2
+    assert "memory model of rate 0.5" in capsys.readouterr().err
+    assert main(["train", "--data", str(data), "--out", str(tmp_path / "n.npz"), "--memory", "1.5"]) == 2
+    assert "(0, 1]" in capsys.readouterr().err

@@ -241,3 +241,34 @@ def test_bad_input_refused_by_name():
         model.step(x, np.zeros(NU))
     with pytest.raises(ValueError, match="nx = 6"):
         memory_ocp(memory_ocp(tracking_ocp(3, 2, NU), NU), NU)
+
+
+def test_the_fast_step_runs_a_memory_model_through_the_toeplitz_path():
+    """``FAST`` (frozen sensitivities, reused predictions, float32) on the augmented state: every input finite and
+    within bounds, and the last step's QP is the dense oracle's for the time-invariant model it condensed."""
+    from gnnmpc_lite.control.options import FAST
+
+    model = memory_model(chain(3), rate=0.5)
+    x0 = np.zeros((3, 6))
+    ref = Reference(np.zeros((60, 3, 6)) + 0.001, model.dt, np.array([0.0, 0.0, 1.0]))
+    plant = Plant(model.inner, x0)
+    plant.step = lambda u, p=plant: setattr(p, "x", mem_step(model, p, u)) or p.x
+    ctrl = memory_controller(model, plant, ref, options=FAST, horizon=8)
+    ctrl.reset()
+    ctrl.set_reference(ref)
+    plant.z, x = np.zeros(NU), plant.reset()
+    for _ in range(12):
+        u = ctrl.step(x)
+        assert np.all(np.isfinite(u)) and np.all(np.abs(u) <= 1.0)
+        x = plant.step(u)
+    inner = ctrl.inner
+    assert ctrl.failures == 0 and inner.last_lin.time_invariant and inner.last_lin.A_self.shape[-1] == 6 + NU
+    assert_qp_close(inner.last_qp, dense_condense(inner.last_lin.time_varying(), inner.last_ocp, inner.last_x0),
+                    rtol=1e-8)
+
+
+def mem_step(model, plant, u):
+    """The memory model as the plant (its memory kept by the plant)."""
+    nxt = model.step(model.augment(plant.x, plant.z), u)
+    plant.z = nxt[0, 6:]
+    return nxt[:, :6]

@@ -53,7 +53,43 @@ def hardware_table(result) -> str:
         imp = s["improvement_pct"][c]
         out.append(f"| {c} | {models['GNN'][c]['mean_error_mm']:.2f} | {imp['best_baseline']} | "
                    f"{models[imp['best_baseline']][c]['mean_error_mm']:.2f} | {imp['pct']:.1f} % |")
+    if "improvement_pct_memory" in s:
+        out += ["", "The GNN with the actuator memory against the same best baseline:", "",
+                "| case | GNN-memory mm | best baseline | its mm | improvement |", "| --- | --- | --- | --- | --- |"]
+        for c in CASES:
+            imp = s["improvement_pct_memory"][c]
+            out.append(f"| {c} | {models['GNN-memory'][c]['mean_error_mm']:.2f} | {imp['best_baseline']} | "
+                       f"{models[imp['best_baseline']][c]['mean_error_mm']:.2f} | {imp['pct']:.1f} % |")
+    grids = {label: m["grid_models"] for label, m in models.items() if m.get("grid_models")}
+    if grids:
+        out += ["", "The node models' grid points (validation: 1 s open-loop EE RMSE on the last tenth of the training "
+                "trajectories; each point's training time, wall, one BLAS thread, the points trained two at a time):",
+                "", "| model | point | validation RMSE (mm) | training (s) |", "| --- | --- | --- | --- |"]
+        for label, rows in grids.items():
+            chosen = min(r["val_rmse_mm"] for r in rows)
+            for r in rows:
+                score = bold(f"{r['val_rmse_mm']:.3f}", r["val_rmse_mm"] == chosen)
+                seconds = f"{r['train_s']:.0f}" if "train_s" in r else "not recorded"
+                out.append(f"| {label} | {_grid_point(r)} | {score} | {seconds} |")
     return "\n".join(out)
+
+
+def _grid_point(row: dict) -> str:
+    """A node-model grid point in words: its network, its memory, its rollout fine-tuning."""
+    if "phi_hidden" in row:
+        net = f"psi {_widths(row['psi_hidden'])}, phi {_widths(row['phi_hidden'])}, messages {row['msg_dim']}"
+    else:
+        net = "default network"
+    if row.get("memory"):
+        net += f", memory alpha = {row['memory']:g}"
+    if row.get("rollout"):
+        net += f" + rollout loss H = {row['rollout']['rollout_steps']}"
+    return net
+
+
+def _widths(layers) -> str:
+    layers = list(layers)
+    return f"{len(layers)} x {layers[0]}" if len(set(layers)) == 1 else " / ".join(map(str, layers))
 
 
 def ablation_markdown(res: dict) -> str:
