@@ -19,7 +19,7 @@ cached in ``--work`` (default ``out/hardware``, git-ignored; delete a file to re
 4. cost weights and the paper's input filter per model, by the same grid (:data:`TUNING_GRID`) on a tuning
    reference (circle of 30 mm, period 8 s) that is not the test reference;
 5. Table II: circle (40 mm, 10 s) and figure-eight (80 x 40 mm, 10 s) after a 1 s settle on a fresh profile
-   plant (seed 7), each with
+   plant (seed 7; the models' runs in ``--jobs`` processes), each with
    and without offset-free tracking (:mod:`gnnmpc_lite.control.offset_free`): mean and max end-effector error (true
    simulator state), the step's thread CPU time median / p95, QP failures; the GNN's improvement over the best
    baseline next to the paper's 63.6 %; the paper-style figure (``--plot``).
@@ -42,7 +42,7 @@ import numpy as np
 
 from gnnmpc_lite.timing import dgemm_gflops
 
-from benchmarks.hardware_training import GNN_GRID, MEMORY_GRID, ROLLOUT, run_tasks, train_models
+from benchmarks.hardware_training import GNN_GRID, LOG, MEMORY_GRID, ROLLOUT, run_tasks, train_models
 from gnnmpc_lite.control.options import EXACT
 from gnnmpc_lite.control.tracking import PLAIN_TUNING
 from gnnmpc_lite.registry import controller_for, load_any, offset_free_for
@@ -121,6 +121,34 @@ def run(model, shape, seconds, tuning, offset_free, radius_mm, period, seed, pla
     parts = res.error_parts()
     s.update(mean_xy_error_mm=parts["mean_xy_error_mm"], mean_z_error_mm=parts["mean_z_error_mm"])
     return s, res
+
+
+def model_runs(label, path, open_mm, open_std_mm, seconds, tune_seconds, profile, cache, log=LOG) -> None:
+    """One model's tuning runs (:data:`TUNING_GRID` on the tuning circle, unless ``tune_seconds`` is 0) and its four
+    Table II runs with the chosen tuning, saved to ``cache`` (:func:`save_result`); a module function of plain
+    arguments for the worker processes (each run on a fresh, seeded plant: the errors do not depend on the process)."""
+    with blas_threads(1):
+        model = load_any(path)
+        rec = {"open_loop_mm": open_mm, "open_loop_std_mm": open_std_mm, "runs": {}, "grid": []}
+        best = {}
+        if tune_seconds > 0:
+            scores = []
+            for tuning in TUNING_GRID:
+                s, _ = run(model, "circle", tune_seconds, tuning, False, 30.0, 8.0, RUN_SEED + 1, plan_every=0,
+                           profile=profile)
+                scores.append(s["mean_error_mm"] if s["max_error_mm"] < 40 else np.inf)
+                rec["grid"].append({"tuning": tuning, "mean_error_mm": s["mean_error_mm"]})
+                log(f"  {label} tuning {tuning}: {s['mean_error_mm']:.2f} mm")
+            best = TUNING_GRID[int(np.argmin(scores))]
+        rec["tuning"] = best
+        for shape in ("circle", "figure8"):
+            for of in (False, True):
+                key = f"{shape}{' offset-free' if of else ''}"
+                s, res = run(model, shape, seconds, best, of, 40.0, 10.0, RUN_SEED, profile=profile)
+                rec[key], rec["runs"][key] = s, res
+                log(f"  {label:<15} {key:<22} mean {s['mean_error_mm']:6.2f}  max {s['max_error_mm']:6.2f} mm  cpu "
+                    f"median {s['cpu_median_ms']:6.2f} p95 {s['cpu_p95_ms']:6.2f} ms  QP fails {s['qp_failures']}")
+    save_result(cache, rec)
 
 
 def work_folder(work: Path, profile) -> Path:
@@ -218,9 +246,9 @@ def main(argv=None) -> int:
     else:
         sets = {args.excitation: args.work / "hil_train.npz"}
         train_of = {k: sets[args.excitation] for _, k in KINDS}
-    collections = [(collect_data, (path, args.n_traj, args.traj_seconds, TRAIN_SEED, print, excitation, profile))
+    collections = [(collect_data, (path, args.n_traj, args.traj_seconds, TRAIN_SEED, LOG, excitation, profile))
                    for excitation, path in sets.items()]
-    collections.append((collect_data, (eval_path, 2 if args.quick else 4, args.traj_seconds, EVAL_SEED, print,
+    collections.append((collect_data, (eval_path, 2 if args.quick else 4, args.traj_seconds, EVAL_SEED, LOG,
                                        "mixed", profile)))
     with blas_threads(1):  # one process per dataset (--jobs), each resumable
         run_tasks(collections, args.jobs)
@@ -239,38 +267,22 @@ def main(argv=None) -> int:
         wa, wb = np.asarray(a.W), np.asarray(b.W)
         ssm_diff = float(np.max(np.abs(wa - wb))) if wa.shape == wb.shape else float("inf")
         log(f"SSM-optimal vs SSM-orthogonal: largest encoder difference {ssm_diff:.3e}")
-    results = {}
+    results, todo = {}, []
     for (label, kind), row in zip(kinds, table):
         cache = args.work / f"result_{kind}.json"
         if cache.is_file():  # this model's runs are done (delete the file to redo them)
-            results[label] = load_result(cache)
             log(f"  {label}: cached in {cache.name}")
-            continue
-        if args.assemble:
+        elif args.assemble:
             log(f"  {label}: no cached runs ({cache.name}), left out of the table (--assemble)")
             continue
-        model = load_any(paths[label])
-        rec = {"open_loop_mm": row["mean_mm"], "open_loop_std_mm": row["std_mm"], "runs": {}, "grid": []}
-        best = {}
-        if args.tune_seconds > 0:
-            scores = []
-            for tuning in TUNING_GRID:
-                s, _ = run(model, "circle", args.tune_seconds, tuning, False, 30.0, 8.0, RUN_SEED + 1, plan_every=0,
-                           profile=profile)
-                scores.append(s["mean_error_mm"] if s["max_error_mm"] < 40 else np.inf)
-                rec["grid"].append({"tuning": tuning, "mean_error_mm": s["mean_error_mm"]})
-                log(f"  {label} tuning {tuning}: {s['mean_error_mm']:.2f} mm")
-            best = TUNING_GRID[int(np.argmin(scores))]
-        rec["tuning"] = best
-        for shape in ("circle", "figure8"):
-            for of in (False, True):
-                key = f"{shape}{' offset-free' if of else ''}"
-                s, res = run(model, shape, args.seconds, best, of, 40.0, 10.0, RUN_SEED, profile=profile)
-                rec[key], rec["runs"][key] = s, res
-                log(f"  {label:<15} {key:<22} mean {s['mean_error_mm']:6.2f}  max {s['max_error_mm']:6.2f} mm  cpu "
-                    f"median {s['cpu_median_ms']:6.2f} p95 {s['cpu_p95_ms']:6.2f} ms  QP fails {s['qp_failures']}")
-        save_result(cache, rec)
-        results[label] = load_result(cache)
+        else:
+            todo.append((model_runs, (label, paths[label], row["mean_mm"], row["std_mm"], args.seconds,
+                                      args.tune_seconds, profile, cache)))
+        results[label] = cache
+    if todo:
+        log(f"running {len(todo)} models' tuning and Table II runs in {min(args.jobs, len(todo))} process(es)")
+    run_tasks(todo, args.jobs)
+    results = {label: load_result(cache) for label, cache in results.items()}
     if args.only:
         log("partial run (--only): run again without --only to assemble Table II from the cached results")
         return 0

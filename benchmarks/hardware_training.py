@@ -22,6 +22,7 @@ A point's model is cached as ``<name>.npz`` with its row (the grid point, ``val_
 
 from __future__ import annotations
 
+import functools
 import json
 import time
 from pathlib import Path
@@ -38,6 +39,8 @@ MEMORY_GRID = [dict(memory=1.0), dict(memory=0.1)]
 #: The rollout-loss fine-tuning of a row's best one-step point (TrainConfig fields; ``--quick`` shortens it).
 ROLLOUT = dict(rollout_steps=20, lr=3e-4, epochs=30, time_budget=300.0)
 ROLLOUT_QUICK = dict(rollout_steps=5, lr=3e-4, epochs=1)
+#: The workers' log: printed at once (a worker's stdout is a pipe or a file, block-buffered otherwise).
+LOG = functools.partial(print, flush=True)
 
 
 def _row_path(out) -> Path:
@@ -50,7 +53,7 @@ def cached_row(out):
     return json.loads(row.read_text()) if Path(out).is_file() and row.is_file() else None
 
 
-def train_gnn_point(params, train_path, epochs, out, plant, log=print, init=None, rollout=None):
+def train_gnn_point(params, train_path, epochs, out, plant, log=LOG, init=None, rollout=None):
     """One node-model grid point on the baselines' split of the dataset at ``train_path``: trained (from scratch,
     or fine-tuned from the model file ``init`` with the rollout loss, ``rollout``: TrainConfig fields), saved to
     ``out`` (stamped with ``plant``) with its row beside it, and scored. ``params``: GNNConfig fields and, for a
@@ -98,7 +101,7 @@ def train_gnn_point(params, train_path, epochs, out, plant, log=print, init=None
     return row
 
 
-def train_baseline(kind, train_path, quick, out, plant, log=print):
+def train_baseline(kind, train_path, quick, out, plant, log=LOG):
     """The baseline ``kind`` selected by its grid (:func:`gnnmpc_lite.baselines.grid.select`) on the dataset at
     ``train_path``, saved to ``out`` stamped with ``plant``."""
     from gnnmpc_lite.baselines.files import save_baseline
@@ -165,7 +168,7 @@ def train_models(kinds, work: Path, train_of: dict, epochs: int, quick: bool, jo
         row, best = min(points, key=lambda rp: rp[0]["val_rmse_mm"])
         params = {k: v for k, v in row.items() if k not in ("val_rmse_mm", "train_s", "rollout")}
         out = work / f"hil_{kind}_rollout.npz"
-        tune.append((label, out, (train_gnn_point, (params, train_of[kind], epochs, out, plant, print, best,
+        tune.append((label, out, (train_gnn_point, (params, train_of[kind], epochs, out, plant, LOG, best,
                                                     ROLLOUT_QUICK if quick else ROLLOUT))))
     for (label, out, _), row in zip(tune, run_tasks([task for *_, task in tune], jobs)):
         grids[label].append((row, out))

@@ -192,7 +192,7 @@ def test_table_two_quick_run_assembles_every_model_and_the_improvement(tmp_path)
     out = tmp_path / "table.json"
     assert main(["--quick", "--work", str(tmp_path / "work"), "--json", str(out)]) == 0
     rec = json.loads(out.read_text())
-    assert isinstance(load_model(tmp_path / "work" / "quick" / "hil_gnn_memory.npz"), InputMemory)
+    assert isinstance(load_model(tmp_path / "work" / "quick" / "per-kind" / "hil_gnn_memory.npz"), InputMemory)
     for lab in GNN_ROWS:  # one one-step point and its rollout fine-tuning, each with its row
         grid = rec["models"][lab]["grid_models"]
         assert len(grid) == 2 and "rollout" in grid[1] and all(np.isfinite(g["val_rmse_mm"]) for g in grid)
