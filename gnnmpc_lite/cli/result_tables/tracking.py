@@ -5,6 +5,7 @@ the hardware chain (``benchmarks/hil.py``), Table II and its ablation (``benchma
 
 from __future__ import annotations
 
+import math
 import statistics
 
 from ..provenance import provenance_line
@@ -27,12 +28,22 @@ def hardware_table(result) -> str:
     s = result.data
     models = s["models"]
     best = {c: min(m[c]["mean_error_mm"] for m in models.values()) for c in CASES}
-    best_open = min(m["open_loop_mm"] for m in models.values())
+    best_open = min((m["open_loop_mm"] for m in models.values() if math.isfinite(m["open_loop_mm"])), default=None)
     bold = lambda text, yes: f"**{text}**" if yes else text  # noqa: E731
     out = [provenance_line(result.provenance, result.path), "",
            "| model | open loop 1 s EE RMSE (mm) | tuning chosen | " + " | ".join(
                f"{c} mean / max (mm)" for c in CASES) + " | step CPU median / p95 (ms) | QP failures |",
            "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+    if "excitation" in s:
+        kinds = {"per-kind": "each model on the inputs the paper found best for it (random walks for the node models "
+                             "and Koopman, quasi-periodic inputs for SSM)", "mixed": "every model on one set of both "
+                             "kinds"}
+        out[1:1] = ["", f"Training data: {s['n_traj']} trajectories of {s['traj_seconds']:g} s per set, "
+                        f"{kinds.get(s['excitation'], s['excitation'])}; the GNN's grid points {s['gnn_epochs']} "
+                        "epochs each."]
+    if s.get("profile_changes"):
+        out[1:1] = ["", "Profile: the documented `hil` profile with " + ", ".join(
+            f"`{k}` = {v:g}" for k, v in s["profile_changes"].items()) + "."]
     for label, m in models.items():
         cells = [bold(f"{m[c]['mean_error_mm']:.2f}", m[c]["mean_error_mm"] == best[c]) + f" / {m[c]['max_error_mm']:.2f}"
                  for c in CASES]
