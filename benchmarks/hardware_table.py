@@ -8,21 +8,27 @@ cached in ``--work`` (default ``out/hardware``, git-ignored; delete a file to re
    trajectories of ``--traj-seconds`` s (seed 1000 + i) of the inputs the paper found best for each model
    (``--excitation per-kind``, the default, :data:`PER_KIND`: random walks for the node models and Koopman,
    quasi-periodic inputs for SSM; ``mixed`` one set of both kinds for all, or one kind, as ``collect --kind``), plus
-   4 held-out trajectories of mixed inputs (seed 5000 + i); one process per dataset;
+   4 held-out trajectories of mixed inputs (seed 5000 + i);
 2. models, each selected by a grid on the same validation split (the mean 1 s open-loop end-effector RMSE on the
    last tenth of the trajectories, :mod:`gnnmpc_lite.baselines.grid`): GNN (``GNN_GRID``, trained from scratch,
    the paper's hardware network among its points), GNN-memory (the GNN with the actuator memory of
    :mod:`gnnmpc_lite.gnn.memory`, ``MEMORY_GRID``), each node row's best point also fine-tuned with the rollout
-   loss (``ROLLOUT``), MLP, Koopman, SSM-orthogonal, SSM-optimal; the grid points and the models train in
-   ``--jobs`` processes (:mod:`benchmarks.hardware_training`, every point cached);
+   loss (``ROLLOUT``), MLP, Koopman, SSM-orthogonal, SSM-optimal (:mod:`benchmarks.hardware_training`, every
+   point cached);
 3. Table I on the held-out trajectories (open-loop evidence for what each model misses);
 4. cost weights and the paper's input filter per model, by the same grid (:data:`TUNING_GRID`) on a tuning
-   reference (circle of 30 mm, period 8 s) that is not the test reference;
+   reference (circle of 30 mm, period 8 s) that is not the test reference, then the offset-free estimate's gain
+   (:data:`OFFSET_FREE_GAINS`) on the same reference;
 5. Table II: circle (40 mm, 10 s) and figure-eight (80 x 40 mm, 10 s) after a 1 s settle on a fresh profile
-   plant (seed 7; the models' runs in ``--jobs`` processes), each with
+   plant (seed 7), each with
    and without offset-free tracking (:mod:`gnnmpc_lite.control.offset_free`): mean and max end-effector error (true
    simulator state), the step's thread CPU time median / p95, QP failures; the GNN's improvement over the best
    baseline next to the paper's 63.6 %; the paper-style figure (``--plot``).
+
+Stages 1, 2, 4 and 5 are one task graph in ``--jobs`` worker processes (:mod:`benchmarks.taskgraph`): a model
+trains as soon as its dataset is there and runs as soon as it is trained, so the two cores stay busy while the
+paper's network, the longest task, trains. Every task is seeded on its own, so the results do not depend on the
+order or on ``--jobs``.
 
 ``--quick`` (CI, notebook): 6 trajectories of 4 s, the first grid point of every model, GNN 3 epochs, default
 weights, 3 s runs -- it checks that the pipeline runs, its numbers mean nothing. ``--json`` writes every figure
@@ -42,7 +48,8 @@ import numpy as np
 
 from gnnmpc_lite.timing import dgemm_gflops
 
-from benchmarks.hardware_training import GNN_GRID, LOG, MEMORY_GRID, ROLLOUT, run_tasks, train_models
+from benchmarks.hardware_training import GNN_GRID, LOG, MEMORY_GRID, NODE_ROWS, ROLLOUT, training_tasks
+from benchmarks.taskgraph import Task, run_graph
 from gnnmpc_lite.control.options import EXACT
 from gnnmpc_lite.control.tracking import PLAIN_TUNING
 from gnnmpc_lite.registry import controller_for, load_any, offset_free_for
@@ -68,9 +75,13 @@ PER_KIND = {"gnn": "random_walk", "gnn_memory": "random_walk", "mlp": "random_wa
 TUNING_GRID = [{"q_pos": 1e4, "rate": 0.3},
                {"q_pos": 1e4, "rate": 0.3, "filter_time_constant": 0.24, "reference_shift": 19}]
 SETTLE_SECONDS = 1.0
-#: Table II's offset-free estimate gain and input weight: the models are compared under PLAIN_TUNING's r = 1e-3
-#: and gain 0.2, not the 4-node trunk's default controller (TRUNK_TUNING, TRUNK_OFFSET_FREE).
+#: Table II's input weight and offset-free estimate: the models are compared under PLAIN_TUNING's r = 1e-3, not the
+#: 4-node trunk's default controller (TRUNK_TUNING, TRUNK_OFFSET_FREE). The estimate's gain is chosen per model from
+#: OFFSET_FREE_GAINS on the tuning reference (with the tuning chosen without it); OFFSET_FREE_GAIN where none is
+#: (``--quick``). A model whose prediction reacts strongly to an input change (the memory GNN, whose feature
+#: ``u - z`` is the input's rate at alpha = 1) needs a slower estimate than one that sees the input alone.
 OFFSET_FREE_GAIN = 0.2
+OFFSET_FREE_GAINS = (0.2, 0.1, 0.05)
 TRAIN_SEED, EVAL_SEED, RUN_SEED = 1000, 5000, 7
 
 
@@ -84,22 +95,23 @@ def profile_plant(seed, profile=None):
 
 def collect_data(path, n_traj, seconds, seed, log, kind="mixed", profile=None):
     """``gnnmpc-lite collect --plant hil --kind KIND`` (the same call; ``profile``: default the documented one),
-    resumable."""
+    resumable; returns ``path``."""
     from gnnmpc_lite.data import collect
     from gnnmpc_lite.sim.excitation import excitation_signal
 
     plant = profile_plant(seed, profile)
     signal = excitation_signal(kind, plant.dt, plant.u_min, plant.u_max)
     t0 = time.perf_counter()
-    ds = collect(plant, signal, path, n_traj=n_traj, steps=int(round(seconds / plant.dt)), seed=seed,
+    collect(plant, signal, path, n_traj=n_traj, steps=int(round(seconds / plant.dt)), seed=seed,
                  meta={"kind": kind, "plant": "hil", **({"profile": json.dumps(profile.changes())} if profile else {})},
                  progress=lambda d, n, eta: log(f"  collect {path.name}: {d}/{n} ({time.perf_counter() - t0:.0f} s)"))
     plant.close()
-    return ds
+    return path
 
 
 def run(model, shape, seconds, tuning, offset_free, radius_mm, period, seed, plan_every=20, profile=None):
-    """One closed-loop run on a fresh profile plant (``profile``: default the documented one); returns
+    """One closed-loop run on a fresh profile plant (``profile``: default the documented one); ``tuning``: cost
+    weights, the input filter and reference shift, and ``offset_free_gain`` (used with ``offset_free``). Returns
     ``(summary, TrackingResult)``."""
     plant = profile_plant(seed, profile)
     try:
@@ -107,8 +119,9 @@ def run(model, shape, seconds, tuning, offset_free, radius_mm, period, seed, pla
                              base=plant.base_position, orientation=plant.base_orientation)
         tuning = dict(tuning)
         options = EXACT.replace(**{k: tuning.pop(k) for k in ("filter_time_constant", "reference_shift") if k in tuning})
+        gain = tuning.pop("offset_free_gain", OFFSET_FREE_GAIN)
         if offset_free:
-            options = options.replace(offset_free=dataclasses.replace(offset_free_for(model), gain=OFFSET_FREE_GAIN))
+            options = options.replace(offset_free=dataclasses.replace(offset_free_for(model), gain=gain))
         ctrl = controller_for(model, plant, ref, options=options, **{"r": PLAIN_TUNING["r"], **tuning})
         res = run_tracking(plant, ctrl, ref, seconds, settle_seconds=SETTLE_SECONDS, plan_every=plan_every,
                            seed=seed)
@@ -123,13 +136,14 @@ def run(model, shape, seconds, tuning, offset_free, radius_mm, period, seed, pla
     return s, res
 
 
-def model_runs(label, path, open_mm, open_std_mm, seconds, tune_seconds, profile, cache, log=LOG) -> None:
-    """One model's tuning runs (:data:`TUNING_GRID` on the tuning circle, unless ``tune_seconds`` is 0) and its four
-    Table II runs with the chosen tuning, saved to ``cache`` (:func:`save_result`); a module function of plain
+def model_runs(label, path, seconds, tune_seconds, profile, cache, log=LOG) -> None:
+    """One model's tuning runs (:data:`TUNING_GRID` on the tuning circle, then :data:`OFFSET_FREE_GAINS` with the
+    chosen tuning and offset-free tracking; none if ``tune_seconds`` is 0) and its four Table II runs with the chosen
+    tuning and gain, saved to ``cache`` (:func:`save_result`); a module function of plain
     arguments for the worker processes (each run on a fresh, seeded plant: the errors do not depend on the process)."""
     with blas_threads(1):
         model = load_any(path)
-        rec = {"open_loop_mm": open_mm, "open_loop_std_mm": open_std_mm, "runs": {}, "grid": []}
+        rec = {"runs": {}, "grid": []}
         best = {}
         if tune_seconds > 0:
             scores = []
@@ -140,6 +154,16 @@ def model_runs(label, path, open_mm, open_std_mm, seconds, tune_seconds, profile
                 rec["grid"].append({"tuning": tuning, "mean_error_mm": s["mean_error_mm"]})
                 log(f"  {label} tuning {tuning}: {s['mean_error_mm']:.2f} mm")
             best = TUNING_GRID[int(np.argmin(scores))]
+            scores = []
+            for gain in OFFSET_FREE_GAINS:
+                tuning = {**best, "offset_free_gain": gain}
+                s, _ = run(model, "circle", tune_seconds, tuning, True, 30.0, 8.0, RUN_SEED + 1, plan_every=0,
+                           profile=profile)
+                scores.append(s["mean_error_mm"] if s["max_error_mm"] < 40 else np.inf)
+                rec["offset_free_grid"] = rec.get("offset_free_grid", []) + [{"offset_free_gain": gain,
+                                                                               "mean_error_mm": s["mean_error_mm"]}]
+                log(f"  {label} offset-free gain {gain:g}: {s['mean_error_mm']:.2f} mm")
+            best = {**best, "offset_free_gain": OFFSET_FREE_GAINS[int(np.argmin(scores))]}
         rec["tuning"] = best
         for shape in ("circle", "figure8"):
             for of in (False, True):
@@ -202,9 +226,9 @@ def main(argv=None) -> int:
                              "{\"sheath_friction_n\": 0.5, \"tendon_slack_mm\": 1.0}); its runs are cached in a "
                              "folder of --work named by the profile's fingerprint (default: the documented profile)")
     parser.add_argument("--jobs", type=int, default=os.cpu_count() or 1,
-                        help="worker processes for the training stage: the GNN's grid points and the baselines train "
-                             "in parallel, each on one BLAS thread, with the results of a serial run (default: the "
-                             "number of cores)")
+                        help="worker processes: the datasets, the grid points and the models, and the models' "
+                             "runs, each on one BLAS thread, with the results of a serial run (default: the number "
+                             "of cores)")
     parser.add_argument("--quick", action="store_true", help="smoke run (see the module docstring)")
     parser.add_argument("--assemble", action="store_true",
                         help="only the table, JSON and figure from the models whose runs are cached (default: run "
@@ -246,18 +270,37 @@ def main(argv=None) -> int:
     else:
         sets = {args.excitation: args.work / "hil_train.npz"}
         train_of = {k: sets[args.excitation] for _, k in KINDS}
-    collections = [(collect_data, (path, args.n_traj, args.traj_seconds, TRAIN_SEED, LOG, excitation, profile))
-                   for excitation, path in sets.items()]
-    collections.append((collect_data, (eval_path, 2 if args.quick else 4, args.traj_seconds, EVAL_SEED, LOG,
-                                       "mixed", profile)))
-    with blas_threads(1):  # one process per dataset (--jobs), each resumable
-        run_tasks(collections, args.jobs)
-    from gnnmpc_lite.comparison import format_table, table_one
-
     wanted = [w.strip().lower() for w in (args.only or "").split(",") if w.strip()]
     kinds = [(lab, k) for lab, k in KINDS if not wanted or any(w in lab.lower() for w in wanted)]
     paths = {label: args.work / f"hil_{kind}.npz" for label, kind in kinds}
-    grids = train_models(kinds, args.work, train_of, args.epochs, args.quick, args.jobs, hil_plant, log)
+    caches = {label: args.work / f"result_{kind}.json" for label, kind in kinds}
+    if args.assemble:  # only what has run
+        for label in [lab for lab, _ in kinds if not caches[lab].is_file()]:
+            log(f"  {label}: no cached runs ({caches[label].name}), left out of the table (--assemble)")
+        kinds = [(lab, k) for lab, k in kinds if caches[lab].is_file()]
+    # One graph: the datasets, then every model's training as soon as its data are there, then each model's runs
+    # as soon as it is trained (benchmarks.taskgraph; each task's result does not depend on the order).
+    data_key = {path: f"data/{path.stem}" for path in [*sets.values(), eval_path]}
+    tasks = [Task(data_key[path], collect_data, (path, args.n_traj, args.traj_seconds, TRAIN_SEED, LOG, excitation,
+                                                 profile), cost=1e7) for excitation, path in sets.items()]
+    tasks.append(Task(data_key[eval_path], collect_data, (eval_path, 2 if args.quick else 4, args.traj_seconds,
+                                                          EVAL_SEED, LOG, "mixed", profile), cost=1e3))
+    tasks += training_tasks(kinds, args.work, train_of, args.epochs, args.quick, hil_plant,
+                            {kind: (data_key[train_of[kind]],) for _, kind in kinds})
+    trained = {t.key for t in tasks}
+    for label, kind in kinds:
+        if caches[label].is_file():  # this model's runs are done (delete the file to redo them)
+            log(f"  {label}: runs cached in {caches[label].name}")
+        else:
+            tasks.append(Task(f"runs/{kind}", model_runs, (label, paths[label], args.seconds, args.tune_seconds,
+                                                           profile, caches[label]),
+                              tuple(k for k in (kind,) if k in trained), 1e4))
+    log(f"{len(tasks)} tasks (datasets, grid points and models, runs) in {min(args.jobs, len(tasks))} process(es)")
+    with blas_threads(1):  # each worker on one BLAS thread
+        done = run_graph(tasks, args.jobs)
+    grids = {label: done[kind] for label, kind in kinds if label in NODE_ROWS and kind in done}
+    from gnnmpc_lite.comparison import format_table, table_one
+
     table = table_one([paths[lab] for lab, _ in kinds], eval_path)
     log("Table I on the profile's held-out trajectories (open loop, 1 s, end effector)\n" + format_table(table))
     orth, opt = paths.get("SSM-orthogonal"), paths.get("SSM-optimal")
@@ -267,22 +310,9 @@ def main(argv=None) -> int:
         wa, wb = np.asarray(a.W), np.asarray(b.W)
         ssm_diff = float(np.max(np.abs(wa - wb))) if wa.shape == wb.shape else float("inf")
         log(f"SSM-optimal vs SSM-orthogonal: largest encoder difference {ssm_diff:.3e}")
-    results, todo = {}, []
-    for (label, kind), row in zip(kinds, table):
-        cache = args.work / f"result_{kind}.json"
-        if cache.is_file():  # this model's runs are done (delete the file to redo them)
-            log(f"  {label}: cached in {cache.name}")
-        elif args.assemble:
-            log(f"  {label}: no cached runs ({cache.name}), left out of the table (--assemble)")
-            continue
-        else:
-            todo.append((model_runs, (label, paths[label], row["mean_mm"], row["std_mm"], args.seconds,
-                                      args.tune_seconds, profile, cache)))
-        results[label] = cache
-    if todo:
-        log(f"running {len(todo)} models' tuning and Table II runs in {min(args.jobs, len(todo))} process(es)")
-    run_tasks(todo, args.jobs)
-    results = {label: load_result(cache) for label, cache in results.items()}
+    results = {label: load_result(caches[label]) for label, _ in kinds}
+    for (label, _), row in zip(kinds, table):  # the open loop of each model, from this run's Table I
+        results[label].update(open_loop_mm=row["mean_mm"], open_loop_std_mm=row["std_mm"])
     if args.only:
         log("partial run (--only): run again without --only to assemble Table II from the cached results")
         return 0
@@ -301,7 +331,8 @@ def main(argv=None) -> int:
                "profile": dataclasses.asdict(profile), "profile_changes": profile.changes(), "n_traj": args.n_traj, "traj_seconds": args.traj_seconds,
                "excitation": args.excitation,
                "training_data": {k: str(path.name) for k, path in train_of.items()},
-               "gnn_epochs": args.epochs, "seconds": args.seconds, "tuning_grid": TUNING_GRID, "gnn_grid": GNN_GRID,
+               "gnn_epochs": args.epochs, "seconds": args.seconds, "tuning_grid": TUNING_GRID,
+               "offset_free_gains": OFFSET_FREE_GAINS, "jobs": args.jobs, "gnn_grid": GNN_GRID,
                "memory_grid": MEMORY_GRID, "rollout": ROLLOUT,
                "paper": PAPER, "ssm_encoder_difference": ssm_diff, "models": {}, "improvement_pct": {}}
     base = {k: r for k, r in results.items() if k not in GNN_ROWS}

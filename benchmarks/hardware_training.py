@@ -17,7 +17,9 @@ trajectories) and scored by the mean 1 s open-loop end-effector RMSE on the last
   rollouts (the recipe of the shipped trunk model, ``docs/results/training.md``), kept only where it scores better.
 
 A point's model is cached as ``<name>.npz`` with its row (the grid point, ``val_rmse_mm``, ``train_s``) as
-``<name>.json``: delete both to retrain it.
+``<name>.json``: delete both to retrain it. The stage is a task graph (:func:`training_tasks`, run by
+:mod:`benchmarks.taskgraph` with the collection before it and the runs after it): a row's fine-tuning starts as soon
+as its own points are done, not when the slowest point of every row is.
 """
 
 from __future__ import annotations
@@ -114,75 +116,63 @@ def train_baseline(kind, train_path, quick, out, plant, log=LOG):
     return None
 
 
-def run_tasks(tasks, jobs: int):
-    """``[fn(*args) for fn, args in tasks]``, in ``jobs`` worker processes when ``jobs > 1`` (the standard library's
-    process pool; every task a module function of plain arguments, so each result is the one a serial run gives)."""
-    if jobs <= 1 or len(tasks) <= 1:
-        return [fn(*args) for fn, args in tasks]
-    from concurrent.futures import ProcessPoolExecutor
-
-    with ProcessPoolExecutor(max_workers=min(jobs, len(tasks))) as pool:
-        futures = [pool.submit(fn, *args) for fn, args in tasks]
-        return [f.result() for f in futures]
-
-
 #: The node-model rows of Table II: label -> (kind, grid).
 NODE_ROWS = {"GNN": ("gnn", GNN_GRID), "GNN-memory": ("gnn_memory", MEMORY_GRID)}
+#: The pool's order (:class:`benchmarks.taskgraph.Task` ``cost``): a row's rollout fine-tuning and its selection
+#: start before any other ready task, as they hold up that row's runs.
+FOLLOW_UP_COST = 1e6
 
 
-def train_models(kinds, work: Path, train_of: dict, epochs: int, quick: bool, jobs: int, plant, log=print) -> dict:
-    """Every model of ``kinds`` (``[(label, kind)]``) whose file ``work/hil_<kind>.npz`` is missing: the node rows'
-    grid points and the baselines in ``jobs`` processes (the largest network first), then the rollout fine-tuning of
-    each node row's best point, then each node row's best of all its points copied to its file. Returns the grid
-    rows per node label (``{label: [row, ...]}``, the rollout point last)."""
+def select_row(label, points, out, plant, log=LOG) -> list:
+    """A node row's model: the best of its points (``[(row, model path)]``, by ``val_rmse_mm``) saved to ``out``
+    stamped with ``plant``. Returns the rows, in the order given."""
     from gnnmpc_lite.io import load_model, save_model
 
-    paths = {label: work / f"hil_{kind}.npz" for label, kind in kinds}
-    tasks, owners = [], []
+    best = min(points, key=lambda rp: rp[0]["val_rmse_mm"])[1]
+    save_model(out, load_model(best), plant=plant)
+    log(f"  {label}: {Path(best).name} selected")
+    return [row for row, _ in points]
+
+
+def training_tasks(kinds, work: Path, train_of: dict, epochs: int, quick: bool, plant, after: dict) -> list:
+    """The training stage as a task graph (:func:`benchmarks.taskgraph.run_graph`) for the models of ``kinds``
+    (``[(label, kind)]``): each node row's grid points (the largest network first), the rollout fine-tuning of its
+    best point once they are done, and the selection of the row's best of all its points into
+    ``work/hil_<kind>.npz`` (task ``<kind>``, its result the row's grid rows); each baseline by its own grid (task
+    ``<kind>``). ``after[kind]``: the keys of the tasks that make the model's training data. A baseline whose file
+    exists gets no task; a node row whose file exists keeps its tasks, which return its cached points at once."""
+    from benchmarks.taskgraph import Task
+
+    tasks = []
     for label, kind in kinds:
-        if paths[label].is_file():
+        out = work / f"hil_{kind}.npz"
+        if label not in NODE_ROWS:
+            if not out.is_file():
+                tasks.append(Task(kind, train_baseline, (kind, train_of[kind], quick, out, plant), after[kind], 200))
             continue
-        if label in NODE_ROWS:
-            grid = NODE_ROWS[label][1][:1] if quick else NODE_ROWS[label][1]
-            for i, params in enumerate(grid):
-                point = work / f"hil_{kind}_point{i}.npz"
-                tasks.append((train_gnn_point, (params, train_of[kind], epochs, point, plant)))
-                owners.append((label, point))
-        else:
-            tasks.append((train_baseline, (kind, train_of[kind], quick, paths[label], plant)))
-            owners.append((label, None))
-    order = sorted(range(len(tasks)), key=lambda t: -_size(tasks[t]))  # the longest first: the pool ends together
-    if tasks:
-        log(f"training {len(tasks)} grid points and models in {min(jobs, len(tasks))} process(es)")
-    done = run_tasks([tasks[t] for t in order], jobs)
-    rows = [None] * len(tasks)
-    for t, row in zip(order, done):
-        rows[t] = row
-    grids = {}
-    for (label, point), row in zip(owners, rows):
-        if point is not None:
-            grids.setdefault(label, []).append((row, point))
-    tune = []
-    for label, points in grids.items():
-        kind = NODE_ROWS[label][0]
-        row, best = min(points, key=lambda rp: rp[0]["val_rmse_mm"])
-        params = {k: v for k, v in row.items() if k not in ("val_rmse_mm", "train_s", "rollout")}
-        out = work / f"hil_{kind}_rollout.npz"
-        tune.append((label, out, (train_gnn_point, (params, train_of[kind], epochs, out, plant, LOG, best,
-                                                    ROLLOUT_QUICK if quick else ROLLOUT))))
-    for (label, out, _), row in zip(tune, run_tasks([task for *_, task in tune], jobs)):
-        grids[label].append((row, out))
-    for label, points in grids.items():
-        best = min(points, key=lambda rp: rp[0]["val_rmse_mm"])[1]
-        save_model(paths[label], load_model(best), plant=plant)
-        log(f"  {label}: {best.name} selected")
-    return {label: [row for row, _ in points] for label, points in grids.items()}
+        grid = NODE_ROWS[label][1][:1] if quick else NODE_ROWS[label][1]
+        points = [work / f"hil_{kind}_point{i}.npz" for i in range(len(grid))]
+        keys = tuple(f"{kind}/point{i}" for i in range(len(grid)))
+        for key, params, point in zip(keys, grid, points):
+            tasks.append(Task(key, train_gnn_point, (params, train_of[kind], epochs, point, plant), after[kind],
+                              _size(params)))
+        rollout = work / f"hil_{kind}_rollout.npz"
+
+        def rollout_args(results, keys=keys, points=points, kind=kind, rollout=rollout):
+            row, best = min(zip((results[k] for k in keys), points), key=lambda rp: rp[0]["val_rmse_mm"])
+            params = {k: v for k, v in row.items() if k not in ("val_rmse_mm", "train_s", "rollout")}
+            return (params, train_of[kind], epochs, rollout, plant, LOG, best, ROLLOUT_QUICK if quick else ROLLOUT)
+
+        def select_args(results, keys=keys, points=points, label=label, kind=kind, rollout=rollout, out=out):
+            rows = [results[k] for k in keys] + [results[f"{kind}/rollout"]]
+            return (label, list(zip(rows, points + [rollout])), out, plant)
+
+        tasks.append(Task(f"{kind}/rollout", train_gnn_point, rollout_args, keys, FOLLOW_UP_COST))
+        tasks.append(Task(kind, select_row, select_args, keys + (f"{kind}/rollout",), FOLLOW_UP_COST))
+    return tasks
 
 
-def _size(task) -> int:
-    """A task's rough cost for the pool's order: a GNN point's phi width, a baseline's fixed guess."""
-    fn, args = task
-    if fn is train_gnn_point:
-        params = args[0]
-        return sum(params.get("phi_hidden", (128, 128, 128))) * len(params.get("phi_hidden", (128, 128, 128)))
-    return 200
+def _size(params) -> int:
+    """A grid point's rough cost for the pool's order: its phi width times its depth."""
+    phi = params.get("phi_hidden", (128, 128, 128))
+    return sum(phi) * len(phi)

@@ -23,6 +23,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import time
 from pathlib import Path
 
@@ -60,27 +61,36 @@ def profiles() -> dict:
     return rows
 
 
-def ablate(labels, seconds: float, offset_free: bool, log=print) -> dict:
-    """``{model: {row: summary}}`` of the circle runs (module docstring)."""
+def ablation_run(label: str, kind: str, row: str, seconds: float, tuning: dict, offset_free: bool) -> dict:
+    """One circle run of ``data/hil_<kind>.npz`` on the profile of ``row`` (a module function of plain arguments,
+    so a worker process returns what a serial run does: every run builds its plant from :data:`RUN_SEED`)."""
     from gnnmpc_lite.registry import load_any
 
+    model = load_any(ROOT / "data" / f"hil_{kind}.npz")
+    t0 = time.perf_counter()
+    with blas_threads(1):
+        s, _ = run(model, "circle", seconds, tuning, offset_free, 40.0, 10.0, RUN_SEED, plan_every=0,
+                   profile=profiles()[row])
+    print(f"{label:<15} {row:<34} mean {s['mean_error_mm']:6.2f} mm  max {s['max_error_mm']:6.2f} mm  "
+          f"QP fails {s['qp_failures']}  [{time.perf_counter() - t0:.0f} s]", flush=True)
+    return {k: s[k] for k in ("mean_error_mm", "max_error_mm", "mean_xy_error_mm", "mean_z_error_mm", "qp_failures")}
+
+
+def ablate(labels, seconds: float, offset_free: bool, jobs: int = 1) -> dict:
+    """``{model: {row: summary}}`` of the circle runs (module docstring), in ``jobs`` worker processes."""
+    from benchmarks.taskgraph import run_tasks
+
     table = json.loads((ROOT / "data" / "hardware_table.json").read_text())
-    out = {}
+    keys, tasks = [], []
     for label, kind in KINDS:
         if label not in labels:
             continue
-        model = load_any(ROOT / "data" / f"hil_{kind}.npz")
-        tuning = table["models"][label]["tuning"]
-        out[label] = {}
-        for row, prof in profiles().items():
-            t0 = time.perf_counter()
-            with blas_threads(1):
-                s, _ = run(model, "circle", seconds, tuning, offset_free, 40.0, 10.0, RUN_SEED, plan_every=0,
-                           profile=prof)
-            out[label][row] = {k: s[k] for k in ("mean_error_mm", "max_error_mm", "mean_xy_error_mm",
-                                                 "mean_z_error_mm", "qp_failures")}
-            log(f"{label:<15} {row:<34} mean {s['mean_error_mm']:6.2f} mm  max {s['max_error_mm']:6.2f} mm  "
-                f"QP fails {s['qp_failures']}  [{time.perf_counter() - t0:.0f} s]")
+        for row in profiles():
+            keys.append((label, row))
+            tasks.append((ablation_run, (label, kind, row, seconds, table["models"][label]["tuning"], offset_free)))
+    out = {}
+    for (label, row), summary in zip(keys, run_tasks(tasks, jobs)):
+        out.setdefault(label, {})[row] = summary
     return out
 
 
@@ -125,8 +135,12 @@ def plot(res: dict, path: Path | None = None):
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0], formatter_class=HelpFormatter)
-    ap.add_argument("--models", default="GNN,Koopman,SSM-optimal",
-                    help="comma-separated model labels of Table II (GNN, MLP, Koopman, SSM-orthogonal, SSM-optimal)")
+    ap.add_argument("--models", default="GNN,GNN-memory,Koopman,SSM-optimal",
+                    help="comma-separated model labels of Table II (GNN, GNN-memory, MLP, Koopman, SSM-orthogonal, "
+                         "SSM-optimal)")
+    ap.add_argument("--jobs", type=int, default=os.cpu_count() or 1,
+                    help="worker processes, one run each at a time on one BLAS thread, with a serial run's errors "
+                         "(default: the number of cores)")
     ap.add_argument("--seconds", type=float, default=10.0, help="seconds of each circle run (Table II: 10)")
     ap.add_argument("--offset-free", action="store_true", help="run with offset-free tracking (default: off)")
     ap.add_argument("--json", type=Path, default=None, help="write the results here (default: none)")
@@ -137,6 +151,8 @@ def main(argv=None) -> int:
     bad = [lab for lab in labels if lab not in known]
     if bad or not labels:
         raise SystemExit(f"--models must name some of {known}, got {a.models!r}")
+    if a.jobs < 1:
+        raise SystemExit(f"--jobs must be a number of processes >= 1, got {a.jobs}")
     if not (math.isfinite(a.seconds) and a.seconds > 0):
         raise SystemExit(f"--seconds must be a positive number, got {a.seconds}")
     from gnnmpc_lite.cli.outputs import SUMMARY_JSON, check_output_path
@@ -148,7 +164,7 @@ def main(argv=None) -> int:
     with blas_threads(1):
         gflops = dgemm_gflops()
     print(f"dgemm {gflops:.1f} GFLOP/s (one thread)", flush=True)
-    res = ablate(labels, a.seconds, a.offset_free, log=lambda s: print(s, flush=True))
+    res = ablate(labels, a.seconds, a.offset_free, a.jobs)
     print(markdown(res))
     if a.json is not None:
         from gnnmpc_lite.cli.provenance import provenance

@@ -142,7 +142,7 @@ def test_every_shipped_model_records_its_plant():
     """Metadata only (the predictions are bit-identical to the files before the stamp)."""
     expected = {"trunk_gnn": None, "trunk_gnn_onestep": None, "sheet_gnn": PLANTS / "sheet_10x10.json", "asl_trunk_gnn": PLANTS / "asl_trunk.json", "local_trunk_gnn": PLANTS / "local_trunk_30.json",
                 "local_trunk_gnn_candidate": PLANTS / "local_trunk_100.json",
-                **{f"hil_{k}": "hil" for k in ("gnn", "mlp", "koopman", "ssm_orth", "ssm_opt")},
+                **{f"hil_{k}": "hil" for k in ("gnn", "gnn_memory", "mlp", "koopman", "ssm_orth", "ssm_opt")},
                 **{f"trunk_{k}": None for k in ("mlp", "koopman", "ssm_orth", "ssm_opt")}}
     for name, plant in expected.items():
         stamp = load_plant_stamp(ROOT / "data" / f"{name}.npz")

@@ -33,9 +33,9 @@ def test_page_agrees_with_its_results(page):
 
 def test_a_tampered_figure_is_found(tmp_path):
     text = (ROOT / "docs/results/hardware.md").read_text()
-    assert "| GNN | 2.30 +- 0.46 |" in text
+    assert "| GNN | 1.92 +- 0.40 |" in text
     page = tmp_path / "hardware.md"
-    page.write_text(text.replace("| GNN | 2.30 +- 0.46 |", "| GNN | 2.20 +- 0.46 |"))
+    page.write_text(text.replace("| GNN | 1.92 +- 0.40 |", "| GNN | 1.82 +- 0.40 |"))
     found = check_pages([page])
     assert len(found) == 1 and "data/hardware_table.json" in found[0]
 

@@ -3,6 +3,7 @@ dead zone, the servo's speed limit, Coulomb friction's stick, the payload's sag,
 rate, drops and swaps, and the gate that keeps every swapped marker from the controller)."""
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -374,7 +375,8 @@ def test_a_profile_file_replaces_fields_by_name_and_keys_its_own_cache(tmp_path)
 def test_a_grid_point_trained_in_a_worker_process_is_the_serial_one(tmp_path):
     """``bench hardware_table --jobs``: a GNN grid point trained in a worker process of the pool gives the bits of the
     same point trained in this process (same seeds, one BLAS thread), and the pool returns the rows in task order."""
-    from benchmarks.hardware_training import GNN_GRID, run_tasks, train_gnn_point
+    from benchmarks.hardware_training import GNN_GRID, train_gnn_point
+    from benchmarks.taskgraph import run_tasks
     from gnnmpc_lite.data import _save
     from gnnmpc_lite.fingerprint import plant_fingerprint
     from gnnmpc_lite.io import load_model
@@ -411,3 +413,27 @@ def test_the_paper_protocol_is_in_the_grid_and_the_data():
     assert set(PER_KIND) == {k for _, k in KINDS}
     assert PER_KIND["gnn"] == PER_KIND["koopman"] == "random_walk"
     assert PER_KIND["ssm_orth"] == PER_KIND["ssm_opt"] == "quasi_periodic"
+
+
+def test_each_model_runs_offset_free_with_the_gain_its_tuning_chose(tmp_path):
+    """benchmarks.hardware_table.model_runs: the input filter is chosen without the estimate, then the estimate's
+    gain with it, each as the grid's lowest mean error; Table II's offset-free run is the run with that gain."""
+    import json
+
+    from benchmarks.hardware_table import OFFSET_FREE_GAINS, RUN_SEED, TUNING_GRID, model_runs, run
+    from gnnmpc_lite.registry import load_any
+
+    path = Path(__file__).resolve().parents[2] / "data" / "hil_koopman.npz"
+    model_runs("Koopman", path, 0.2, 0.2, None, tmp_path / "r.json", log=lambda s: None)
+    rec = json.loads((tmp_path / "r.json").read_text())
+    filt = TUNING_GRID[int(np.argmin([g["mean_error_mm"] for g in rec["grid"]]))]
+    gains = [g["offset_free_gain"] for g in rec["offset_free_grid"]]
+    assert gains == list(OFFSET_FREE_GAINS)
+    gain = gains[int(np.argmin([g["mean_error_mm"] for g in rec["offset_free_grid"]]))]
+    assert rec["tuning"] == {**filt, "offset_free_gain": gain}
+    again, _ = run(load_any(path), "circle", 0.2, rec["tuning"], True, 40.0, 10.0, RUN_SEED)
+    assert again["mean_error_mm"] == rec["circle offset-free"]["mean_error_mm"]
+    other = next(g for g in OFFSET_FREE_GAINS if g != gain)
+    changed, _ = run(load_any(path), "circle", 0.2, {**rec["tuning"], "offset_free_gain": other}, True, 40.0, 10.0,
+                     RUN_SEED)
+    assert changed["mean_error_mm"] != rec["circle offset-free"]["mean_error_mm"]

@@ -16,9 +16,9 @@ CASES = ("circle", "circle offset-free", "figure8", "figure8 offset-free")
 
 
 def _tuning_label(t: dict) -> str:
-    if t.get("filter_time_constant") is None:
-        return "no filter"
-    return f"filter {t['filter_time_constant']:g} s + shift {t.get('reference_shift', 0)}"
+    text = ("no filter" if t.get("filter_time_constant") is None
+            else f"filter {t['filter_time_constant']:g} s + shift {t.get('reference_shift', 0)}")
+    return text + (f", offset-free gain {t['offset_free_gain']:g}" if "offset_free_gain" in t else "")
 
 
 @table("hardware_table")
@@ -47,7 +47,8 @@ def hardware_table(result) -> str:
     for label, m in models.items():
         cells = [bold(f"{m[c]['mean_error_mm']:.2f}", m[c]["mean_error_mm"] == best[c]) + f" / {m[c]['max_error_mm']:.2f}"
                  for c in CASES]
-        open_loop = bold(f"{m['open_loop_mm']:.2f} +- {m['open_loop_std_mm']:.2f}", m["open_loop_mm"] == best_open)
+        open_loop = (bold(f"{m['open_loop_mm']:.2f} +- {m['open_loop_std_mm']:.2f}", m["open_loop_mm"] == best_open)
+                     if math.isfinite(m["open_loop_mm"]) else "diverges on a held-out window (NaN)")
         med = statistics.median(m[c]["cpu_median_ms"] for c in CASES)
         p95 = max(m[c]["cpu_p95_ms"] for c in CASES)
         out.append(f"| {label} | {open_loop} | {_tuning_label(m['tuning'])} | " + " | ".join(cells)
@@ -57,6 +58,13 @@ def hardware_table(result) -> str:
             "| model | " + " | ".join(_tuning_label(t) for t in grid) + " |", "| --- |" + " --- |" * len(grid)]
     out += [f"| {label} | " + " | ".join(f"{g['mean_error_mm']:.2f}" for g in m["grid"]) + " |"
             for label, m in models.items()]
+    gains = s.get("offset_free_gains")
+    if gains and all(m.get("offset_free_grid") for m in models.values()):
+        out += ["", "Offset-free estimate gain, with each model's tuning above (the same reference, offset-free; mean "
+                "error mm):", "", "| model | " + " | ".join(f"gain {g:g}" for g in gains) + " |",
+                "| --- |" + " --- |" * len(gains)]
+        out += [f"| {label} | " + " | ".join(f"{g['mean_error_mm']:.2f}" for g in m["offset_free_grid"]) + " |"
+                for label, m in models.items()]
     out += ["", f"GNN-MPC against the best baseline (mean error), next to the paper's "
             f"+{s['paper']['improvement_pct']:.1f} %:", "",
             "| case | GNN mm | best baseline | its mm | improvement |", "| --- | --- | --- | --- | --- |"]
@@ -74,7 +82,8 @@ def hardware_table(result) -> str:
     grids = {label: m["grid_models"] for label, m in models.items() if m.get("grid_models")}
     if grids:
         out += ["", "The node models' grid points (validation: 1 s open-loop EE RMSE on the last tenth of the training "
-                "trajectories; each point's training time, wall, one BLAS thread, the points trained two at a time):",
+                "trajectories; each point's training time, wall, one BLAS thread, "
+                + (f"{s['jobs']} tasks at a time):" if "jobs" in s else "`--jobs` tasks at a time):"),
                 "", "| model | point | validation RMSE (mm) | training (s) |", "| --- | --- | --- | --- |"]
         for label, rows in grids.items():
             chosen = min(r["val_rmse_mm"] for r in rows)
