@@ -17,7 +17,8 @@ trajectories) and scored by the mean 1 s open-loop end-effector RMSE on the last
   rollouts (the recipe of the shipped trunk model, ``docs/results/training.md``), kept only where it scores better.
 
 A point's model is cached as ``<name>.npz`` with its row (the grid point, ``val_rmse_mm``, ``train_s``) as
-``<name>.json``: delete both to retrain it. The stage is a task graph (:func:`training_tasks`, run by
+``<name>.json``, and reused only for the same point (a changed grid or fine-tuning retrains it); delete both to
+retrain it anyway. The stage is a task graph (:func:`training_tasks`, run by
 :mod:`benchmarks.taskgraph` with the collection before it and the runs after it): a row's fine-tuning starts as soon
 as its own points are done, not when the slowest point of every row is.
 """
@@ -38,8 +39,10 @@ GNN_GRID = [dict(), dict(psi_hidden=(32, 32), msg_dim=16, phi_hidden=(64, 64)),
             dict(psi_hidden=(50,) * 4, msg_dim=50, phi_hidden=(250,) * 8)]
 #: The memory GNN's points: the default network with the actuator memory at filter rate ``memory``.
 MEMORY_GRID = [dict(memory=1.0), dict(memory=0.1)]
-#: The rollout-loss fine-tuning of a row's best one-step point (TrainConfig fields; ``--quick`` shortens it).
-ROLLOUT = dict(rollout_steps=20, lr=3e-4, epochs=30, time_budget=300.0)
+#: The rollout-loss fine-tuning of a row's best one-step point (TrainConfig fields; ``--quick`` shortens it). A
+#: fixed number of epochs, not a time budget: how many epochs fit in a budget depends on the machine, so the
+#: model would too (about 300 s on the 2-core VM).
+ROLLOUT = dict(rollout_steps=20, lr=3e-4, epochs=30)
 ROLLOUT_QUICK = dict(rollout_steps=5, lr=3e-4, epochs=1)
 #: The workers' log: printed at once (a worker's stdout is a pipe or a file, block-buffered otherwise).
 LOG = functools.partial(print, flush=True)
@@ -49,10 +52,19 @@ def _row_path(out) -> Path:
     return Path(out).with_suffix(".json")
 
 
-def cached_row(out):
-    """The stored row of the point at ``out`` (``None`` unless both its model and its row exist)."""
+_SCORES = ("val_rmse_mm", "train_s")
+
+
+def cached_row(out, point=None):
+    """The stored row of the point at ``out``: ``None`` unless both its model and its row exist and, if ``point`` is
+    given, the row is of that point (its fields other than the scores equal ``point``)."""
     row = _row_path(out)
-    return json.loads(row.read_text()) if Path(out).is_file() and row.is_file() else None
+    if not (Path(out).is_file() and row.is_file()):
+        return None
+    stored = json.loads(row.read_text())
+    if point is not None and {k: v for k, v in stored.items() if k not in _SCORES} != point:
+        return None
+    return stored
 
 
 def train_gnn_point(params, train_path, epochs, out, plant, log=LOG, init=None, rollout=None):
@@ -68,12 +80,14 @@ def train_gnn_point(params, train_path, epochs, out, plant, log=LOG, init=None, 
     from gnnmpc_lite.gnn.memory import InputMemory, memory_dataset
     from gnnmpc_lite.io import load_model, save_model
 
-    row = cached_row(out)
+    params = dict(params)
+    rate = params.pop("memory", None)
+    point = {**{k: list(v) if isinstance(v, tuple) else v for k, v in params.items()},
+             **({"memory": rate} if rate else {}), **({"rollout": dict(rollout)} if init else {})}
+    row = cached_row(out, point)
     if row is not None:
         log(f"  {Path(out).stem}: cached, validation RMSE {row['val_rmse_mm']:.3f} mm")
         return row
-    params = dict(params)
-    rate = params.pop("memory", None)
     with blas_threads(1):
         ds = load_dataset(train_path)
         train, val = split(memory_dataset(ds, rate) if rate else ds)
@@ -96,9 +110,7 @@ def train_gnn_point(params, train_path, epochs, out, plant, log=LOG, init=None, 
     name = {**params, **({"memory": rate} if rate else {})} or "default"
     log(f"  {Path(out).stem} {name}{' + rollout loss' if init else ''}: validation RMSE {score:.3f} mm "
         f"({seconds:.0f} s)")
-    row = {**{k: list(v) if isinstance(v, tuple) else v for k, v in params.items()},
-           **({"memory": rate} if rate else {}), **({"rollout": dict(rollout)} if init else {}),
-           "val_rmse_mm": score, "train_s": seconds}
+    row = {**point, "val_rmse_mm": score, "train_s": seconds}
     write_atomic(_row_path(out), json.dumps(row) + "\n")
     return row
 

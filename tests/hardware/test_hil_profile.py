@@ -399,6 +399,17 @@ def test_a_grid_point_trained_in_a_worker_process_is_the_serial_one(tmp_path):
     before = (tmp_path / "serial.npz").stat().st_mtime_ns
     again = train_gnn_point(GNN_GRID[1], data, 2, tmp_path / "serial.npz", stamp, log=lambda s: None)
     assert again == serial and (tmp_path / "serial.npz").stat().st_mtime_ns == before  # cached: not retrained
+    other = train_gnn_point(GNN_GRID[0], data, 1, tmp_path / "serial.npz", stamp, log=lambda s: None)
+    assert "psi_hidden" not in other and untimed(other) != untimed(serial)  # another point: retrained, not served
+
+
+def test_the_rollout_fine_tuning_is_a_number_of_epochs_not_a_time_budget():
+    """A time budget would make the fine-tuned model (and Table II) depend on the machine's speed."""
+    from benchmarks.hardware_training import ROLLOUT, ROLLOUT_QUICK
+    from gnnmpc_lite import TrainConfig
+
+    for config in (ROLLOUT, ROLLOUT_QUICK):
+        assert TrainConfig(**config).time_budget is None and config["epochs"] >= 1
 
 
 def test_the_paper_protocol_is_in_the_grid_and_the_data():
