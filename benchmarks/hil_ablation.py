@@ -113,7 +113,7 @@ def plot(res: dict, path: Path | None = None):
 
     labels = list(res)
     rows = list(next(iter(res.values())))[1:]
-    fig, ax = plt.subplots(figsize=(9, 4.2))
+    fig, ax = plt.subplots(figsize=(11, 4.2))
     width = 0.8 / len(labels)
     for i, lab in enumerate(labels):
         full = res[lab][list(res[lab])[0]]["mean_error_mm"]
@@ -124,7 +124,7 @@ def plot(res: dict, path: Path | None = None):
     ax.set_xticklabels([r.replace("without ", "no ") for r in rows], rotation=25, ha="right")
     ax.set_ylabel("change of mean EE error [mm]")
     ax.set_title("Circle on the hil profile: one effect removed (negative: the effect cost that much)")
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0))  # beside the bars, not over them
     fig.tight_layout()
     if path is not None:
         from gnnmpc_lite.io import save_figure
