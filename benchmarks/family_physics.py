@@ -13,7 +13,9 @@ every damping -20 %; a tip disc of 2x and 5x the disc mass; spine (backbone) and
   :func:`~gnnmpc_lite.control.options.options_for`: ``FAST`` from 30 nodes) along the member's circle
   (:func:`~gnnmpc_lite.control.member.member_reference`, radius 0.4 of *this* member's reach, period 4 s, as
   ``gnnmpc-lite track --plant`` builds it), ``--settle`` s (default 0.5) then ``--seconds`` s (default 6) of
-  tracking; the mean end-effector error as a percentage of the radius, and the QP failures.
+  tracking; the mean end-effector error as a percentage of the radius, and the QP failures. ``--offset-free GAIN``
+  adds the disturbance estimate (:mod:`~gnnmpc_lite.control.offset_free`) to that step, with a fresh rollout every
+  step in place of ``FAST``'s reuse (a reused nominal would keep an old estimate).
 
 A model that sees the member's physics (``N_ATTR_PHYS`` node attributes, :mod:`gnnmpc_lite.sim.local_physics`) is
 given the member's parameters, as ``gnnmpc-lite track --plant`` gives them; the others see only the member's size.
@@ -97,17 +99,21 @@ def open_loop(model, plant, kind: str, n_runs: int, steps: int = 100) -> dict:
                 ratio=float(np.mean(errs) / np.mean(still)))
 
 
-def closed_loop(model, plant, seconds: float, settle: float) -> dict:
+def closed_loop(model, plant, seconds: float, settle: float, offset_free: float | None = None) -> dict:
     """The member controller on ``plant`` along its circle (module docstring): mean error (mm, % of the radius), QP
-    failures, median thread CPU per period."""
+    failures, median thread CPU per period; ``offset_free``: the disturbance estimate's gain (``None``: none)."""
     from gnnmpc_lite.control.member import RADIUS_FRACTION, member_controller, member_radius, member_reference
-    from gnnmpc_lite.control.options import options_for
+    from gnnmpc_lite.control.offset_free import OffsetFree
+    from gnnmpc_lite.control.options import Fresh, options_for
     from gnnmpc_lite.control.tracking import run_tracking
 
     params = plant.family_params
     radius = member_radius(plant.n_node, RADIUS_FRACTION, params)
     ref = member_reference("circle", plant, radius, PERIOD_S, seconds)
-    ctrl = member_controller(model, plant, ref, options_for(model), radius)
+    options = options_for(model)
+    if offset_free is not None:
+        options = options.replace(prediction=Fresh(), offset_free=OffsetFree(gain=offset_free))
+    ctrl = member_controller(model, plant, ref, options, radius)
     res = run_tracking(plant, ctrl, ref, seconds, settle_seconds=settle, plan_every=0, progress=False)
     s = res.summary()
     return dict(radius_mm=1e3 * radius, mean_error_mm=s["mean_error_mm"], max_error_mm=s["max_error_mm"],
@@ -116,7 +122,7 @@ def closed_loop(model, plant, seconds: float, settle: float) -> dict:
 
 
 def run(model_path=None, sizes=(100,), cases=tuple(CASES), n_runs: int = 3, seconds: float = 6.0,
-        settle: float = 0.5, closed: bool = True, log=print) -> list[dict]:
+        settle: float = 0.5, closed: bool = True, log=print, offset_free: float | None = None) -> list[dict]:
     """One row per (size, case): the open-loop ratios and the closed-loop error (module docstring)."""
     from gnnmpc_lite.io import load_model
     from gnnmpc_lite.sim.local_family import local_trunk, member_model
@@ -135,7 +141,7 @@ def run(model_path=None, sizes=(100,), cases=tuple(CASES), n_runs: int = 3, seco
                 row.update({f"{key}_ratio": ol["ratio"], f"{key}_rmse_mm": ol["rmse_mm"],
                             f"{key}_still_mm": ol["still_mm"]})
             if closed:
-                row.update(closed_loop(model, local_trunk(m, params), seconds, settle))
+                row.update(closed_loop(model, local_trunk(m, params), seconds, settle, offset_free))
             row["seconds"] = time.perf_counter() - t0
             rows.append(row)
             if log is not None:
@@ -167,16 +173,21 @@ def main(argv=None) -> int:
     ap.add_argument("--seconds", type=float, default=6.0, help="closed-loop tracking seconds (default 6)")
     ap.add_argument("--settle", type=float, default=0.5, help="closed-loop settle seconds (default 0.5)")
     ap.add_argument("--open-loop-only", action="store_true", help="skip the closed loop (default off)")
+    ap.add_argument("--offset-free", type=float, default=None, metavar="GAIN",
+                    help="closed loop with the offset-free estimate at this gain in (0, 1] (default none)")
     ap.add_argument("--json", default=None, help="write the rows with provenance to this file (default none)")
     args = ap.parse_args(argv)
     if args.n_runs < 1 or args.seconds <= 0 or args.settle < 0:
         raise SystemExit("need --n-runs >= 1, --seconds > 0 and --settle >= 0")
+    if args.offset_free is not None and not 0 < args.offset_free <= 1:
+        raise SystemExit(f"--offset-free must be a gain in (0, 1], got {args.offset_free}")
     from gnnmpc_lite.timing import dgemm_gflops
 
     gflops = dgemm_gflops()
     print(f"model {args.model}; dgemm {gflops:.1f} GFLOP/s (single thread); closed loop {args.settle:g} s settle + "
           f"{args.seconds:g} s of the circle")
-    rows = run(args.model, args.sizes, args.cases, args.n_runs, args.seconds, args.settle, not args.open_loop_only)
+    rows = run(args.model, args.sizes, args.cases, args.n_runs, args.seconds, args.settle, not args.open_loop_only,
+               offset_free=args.offset_free)
     if not args.open_loop_only:
         for line in targets(rows):
             print("  " + line)
@@ -186,6 +197,7 @@ def main(argv=None) -> int:
 
         gflops_after = dgemm_gflops()
         out = dict(model=args.model, sizes=args.sizes, n_runs=args.n_runs, seconds=args.seconds, settle=args.settle,
+                   offset_free=args.offset_free,
                    step_hold_s=STEP_HOLD_S, period_s=PERIOD_S, rows=rows,
                    provenance=provenance(dgemm_gflops=[gflops, gflops_after]))
         write_atomic(args.json, json.dumps(out, indent=1))

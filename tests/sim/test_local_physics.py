@@ -135,3 +135,17 @@ def test_family_physics_benchmark_on_one_changed_member():
     # the shipped model is fitted to the nominal member: a 50 % stiffer member is predicted clearly worse
     assert by["stiff+50"]["qp_ratio"] > 2 * by["none"]["qp_ratio"]
     assert by["stiff+50"]["radius_mm"] < by["none"]["radius_mm"]  # the stiffer member reaches less
+
+
+def test_family_physics_offset_free_closes_the_stiff_members_closed_loop_gap():
+    """The disturbance estimate in the member controller (``--offset-free``) takes up what the nominal model gets
+    wrong about a 50 % stiffer member: the closed-loop error falls well below the plain controller's (11.7 % against
+    1.7 % of the radius over 2 s at M = 30 when measured)."""
+    from benchmarks import family_physics as bench
+
+    plain, of = (bench.run(None, sizes=(30,), cases=("stiff+50",), n_runs=1, seconds=2.0, settle=0.2, log=None,
+                           offset_free=gain)[0] for gain in (None, 0.2))
+    assert plain["qp_failures"] == 0 and of["qp_failures"] == 0
+    assert of["mean_error_pct"] < 0.5 * plain["mean_error_pct"]
+    with pytest.raises(SystemExit, match="--offset-free"):
+        bench.main(["--offset-free", "1.5"])
