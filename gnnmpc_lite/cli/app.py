@@ -22,7 +22,8 @@ from . import notebooks as notebook_docs
 from .args import FORCE_PLANT_HELP, NODES_HELP, plant_from_args
 from .plant import cmd_plant
 from .track import STEP_CHOICES, cmd_track, track_main
-from .workflow import OUT_MODEL, OUT_TRAIN, TRAIN_SEED, cmd_collect, cmd_evaluate, cmd_report, cmd_train
+from .report import cmd_report
+from .workflow import OUT_MODEL, OUT_TRAIN, TRAIN_SEED, cmd_collect, cmd_evaluate, cmd_train
 from ..data import DATA_DIR as DATA
 from ..data import DEFAULT_EVAL, DEFAULT_MODEL  # noqa: F401 (tests read the defaults here)
 from .outputs import PLOT_FORMATS, check_output_path

@@ -118,9 +118,11 @@ def local_trunk_eval(result) -> str:
 @table("family_physics")
 def family_physics(*results) -> str:
     """Family models on members of changed physics (``benchmarks.family_physics --json``), one file per model: per
-    member, each model's open-loop ratio (quasi-periodic / steps) and closed-loop mean error in % of the radius."""
+    member, each model's open-loop ratio (quasi-periodic / steps) and closed-loop mean error in % of the radius
+    (a run with ``--offset-free GAIN`` is named with its gain)."""
     out = [provenance_line(r.provenance, r.path) for r in results]
-    names = [f"`{Path(r.data['model']).name}`" for r in results]
+    names = [f"`{Path(r.data['model']).name}`" + (f" + offset-free {r.data['offset_free']:g}"
+                                                  if r.data.get("offset_free") else "") for r in results]
     first = results[0].data
     out += ["", f"Closed loop: {first['settle']:g} s settle, then {first['seconds']:g} s of the circle; open loop: "
             f"{first['n_runs']} held-out runs of each input kind, 1 s.", "",
