@@ -1,15 +1,19 @@
-"""The arguments every ``gnnmpc-lite`` command shares: a duration in seconds and the plant of ``--plant`` (with
-``--nodes`` for a family generator)."""
+"""The arguments every ``gnnmpc-lite`` command shares: a duration in seconds, the plant of ``--plant`` (with
+``--nodes`` for a family generator), a dataset path, and a report dated with what it was computed on."""
 
 from __future__ import annotations
 
 import sys
 from contextlib import contextmanager
+from pathlib import Path
 
 import numpy as np
 
+from .._checks import same_period
+
 __all__ = ["FORCE_PLANT_HELP", "MAX_SECONDS", "NODES_HELP", "check_model_plant", "closing_plant", "data_plant_stamp",
-           "duration", "plant_for_structure", "plant_from_args", "plant_stamp"]
+           "dated_report", "duration", "inside", "load_dataset_arg", "matching_plant", "plant_for_structure",
+           "plant_from_args", "plant_stamp"]
 
 MAX_SECONDS = 24 * 3600.0  # longest --seconds accepted (a day at 100 Hz is 8.6 million steps)
 
@@ -106,3 +110,39 @@ def check_model_plant(args, path, plant=None) -> None:
                           force=bool(getattr(args, "force_plant", False)))
     if warning:
         print(warning, file=sys.stderr)
+
+
+def load_dataset_arg(path, option: str = "--data"):
+    """The dataset at ``path``; a missing file is a FileNotFoundError saying how to make one."""
+    from ..data import load_dataset
+
+    if not Path(path).is_file():
+        raise FileNotFoundError(f"{option}: no dataset at {path}; run `gnnmpc-lite collect --out {path}` first "
+                                f"(see `gnnmpc-lite collect --help`)")
+    return load_dataset(path)
+
+
+def dated_report(report, data: str):
+    """``report`` with what it was computed on and when (UTC)."""
+    import dataclasses
+    from datetime import datetime, timezone
+
+    return dataclasses.replace(report, data=data,
+                               computed=datetime.now(timezone.utc).isoformat(timespec="seconds"))
+
+
+def matching_plant(plant, n_node: int, nu: int, dt: float):
+    """``plant`` if its nodes, inputs and period match a dataset's or model's, else a ValueError naming both."""
+    if (plant.n_node, plant.nu) != (n_node, nu) or not same_period(plant.dt, dt):
+        raise ValueError(f"--plant has M={plant.n_node} nodes, nu={plant.nu}, dt={plant.dt} s but the data/model "
+                         f"has M={n_node}, nu={nu}, dt={dt} s")
+    return plant
+
+
+def inside(path, folder) -> bool:
+    """Whether ``path`` lies in ``folder`` (both resolved)."""
+    try:
+        Path(path).resolve().relative_to(Path(folder).resolve())
+    except ValueError:
+        return False
+    return True

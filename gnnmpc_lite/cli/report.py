@@ -14,9 +14,9 @@ from pathlib import Path
 
 from .._checks import same_period
 from ..data import DATA_DIR as DATA
-from .args import check_model_plant, data_plant_stamp, plant_for_structure, plant_stamp
+from .args import (check_model_plant, data_plant_stamp, dated_report, inside, load_dataset_arg, matching_plant,
+                   plant_for_structure, plant_stamp)
 from .outputs import MODEL_FILE, check_output_path
-from .workflow import _dated, _inside, _load_dataset, _matching
 
 __all__ = ["cmd_report"]
 
@@ -43,7 +43,7 @@ def _stamp_plant(args, path) -> int:
     others = [name for name in ("data", "plant", "plot") if getattr(args, name, None) is not None]
     if others:
         raise ValueError(f"--stamp-plant stamps the file and does nothing else; got also --{', --'.join(others)}")
-    if _inside(path, DATA) and not args.force:
+    if inside(path, DATA) and not args.force:
         raise ValueError(f"{path} is a shipped file in the checkout's data/; pass --force to stamp it there")
     stamp = plant_fingerprint(spec)
     old = load_plant_stamp(path)  # a model file of any kind, checked before anything is written
@@ -104,24 +104,24 @@ def _computed_report(args, path) -> int:
     if store and model is not stored:
         store, why_not = False, (f"the report is of the model moved onto the {plant.n_node}-node member, not of "
                                  "the file's")
-    if store and _inside(path, DATA) and not args.force:  # nothing is written into data/ (not even a probe)
+    if store and inside(path, DATA) and not args.force:  # nothing is written into data/ (not even a probe)
         store, why_not = False, f"{path} is a shipped file in the checkout's data/ (--force stores it there)"
     if store:
         check_output_path(path, own=MODEL_FILE)
-    ds = _load_dataset(args.data)
+    ds = load_dataset_arg(args.data)
     if (ds.x.shape[-2], ds.u.shape[-1]) != (model.graph.n_node, model.nu) or not same_period(ds.dt, model.dt):
         raise ValueError(f"--data {args.data} has M={ds.x.shape[-2]} nodes, nu={ds.u.shape[-1]}, dt={ds.dt} s but "
                          f"{path} has M={model.graph.n_node}, nu={model.nu}, dt={model.dt} s"
                          + ("" if model is stored else " on the plant's member"))
     if plant is not None:
-        _matching(plant, model.graph.n_node, model.nu, model.dt)
+        matching_plant(plant, model.graph.n_node, model.nu, model.dt)
     against = plant_stamp(args) if plant is not None else data_plant_stamp(ds)
     if against is not None:
         check_model_plant(args, path, against)
     rest = plant.rest_state() if plant is not None else rest_from_data(ds.x)
     t0 = time.perf_counter()
     where = f"rest of {Path(args.plant).name}" if plant is not None else "rest from the data's initial states"
-    report = _dated(stability_report(model, rest, ds.x, ds.u, max_states=args.max_states),
+    report = dated_report(stability_report(model, rest, ds.x, ds.u, max_states=args.max_states),
                     f"{Path(args.data).name} ({ds.n_traj} trajectories; {where})")
     print(f"{path.name} on {Path(args.data).name} ({ds.n_traj} trajectories; {where}; "
           f"{time.perf_counter() - t0:.1f} s):")

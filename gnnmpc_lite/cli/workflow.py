@@ -14,8 +14,8 @@ from pathlib import Path
 import numpy as np
 
 from .._checks import same_period
-from .args import (check_model_plant, closing_plant, data_plant_stamp, duration, plant_for_structure,
-                   plant_from_args, plant_stamp)
+from .args import (check_model_plant, closing_plant, data_plant_stamp, dated_report, duration,
+                   load_dataset_arg, matching_plant, plant_for_structure, plant_from_args, plant_stamp)
 from ..data import DATA_DIR as DATA
 from .outputs import HISTORY_CSV, MODEL_FILE, check_output_path
 
@@ -41,16 +41,6 @@ def _own_output(args, default) -> None:
     if getattr(args, "plant", None) is not None and Path(args.out) == Path(default):
         raise ValueError(f"--out must be given with --plant, so the default {Path(default).name} (the built-in "
                          "trunk's name) is not used for another plant")
-
-
-def _load_dataset(path, option: str = "--data"):
-    """The dataset at ``path``; a missing file is a FileNotFoundError saying how to make one."""
-    from ..data import load_dataset
-
-    if not Path(path).is_file():
-        raise FileNotFoundError(f"{option}: no dataset at {path}; run `gnnmpc-lite collect --out {path}` first "
-                                f"(see `gnnmpc-lite collect --help`)")
-    return load_dataset(path)
 
 
 def cmd_collect(args) -> int:
@@ -107,15 +97,15 @@ def cmd_train(args) -> int:
         raise ValueError(f"need --epochs >= 1, --batch-size >= 1 and a finite --lr > 0, got {args.epochs}, "
                          f"{args.batch_size}, {args.lr}")
     _own_output(args, OUT_MODEL)
-    ds = _load_dataset(args.data)  # every input opened and checked before training starts
-    held = ds if args.eval is None else _load_dataset(args.eval, "--eval")
+    ds = load_dataset_arg(args.data)  # every input opened and checked before training starts
+    held = ds if args.eval is None else load_dataset_arg(args.eval, "--eval")
     if held is not ds and not same_period(held.dt, ds.dt):
         raise ValueError(f"--eval {args.eval} has dt={held.dt} s but --data has dt={ds.dt} s")
     if held is not ds and (held.x.shape[-2:] != ds.x.shape[-2:] or held.u.shape[-1] != ds.u.shape[-1]):
         raise ValueError(f"--eval {args.eval} has {held.x.shape[-2]} nodes and {held.u.shape[-1]} inputs but --data "
                          f"has {ds.x.shape[-2]} nodes and {ds.u.shape[-1]} inputs")
     rate = getattr(args, "memory", None)
-    plant = None if args.plant is None else _matching(plant_for_structure(args), ds.x.shape[-2], ds.u.shape[-1], ds.dt)
+    plant = None if args.plant is None else matching_plant(plant_for_structure(args), ds.x.shape[-2], ds.u.shape[-1], ds.dt)
     if rate is not None:  # a memory model: its network trains on the memory features of the recorded inputs
         from ..gnn.memory import memory_dataset
 
@@ -148,7 +138,7 @@ def cmd_train(args) -> int:
         raise ValueError(f"training diverged ({hist.stopped}); no model written to {args.out} (try a smaller --lr "
                          f"than {args.lr:g})")
     x_held, u_held = (ds.x[n_tr:], ds.u[n_tr:]) if held is ds else (held.x, held.u)
-    report = _dated(stability_report(model, rest, x_held, u_held),
+    report = dated_report(stability_report(model, rest, x_held, u_held),
                     f"the validation trajectories of {Path(args.data).name} ({n_val} trajectories)" if held is ds
                     else f"{Path(args.eval).name} ({held.n_traj} trajectories)")
     if rate is not None:
@@ -195,15 +185,6 @@ def _training_plant(args, ds):
     return stamp
 
 
-def _dated(report, data: str):
-    """``report`` with what it was computed on and when (UTC)."""
-    import dataclasses
-    from datetime import datetime, timezone
-
-    return dataclasses.replace(report, data=data,
-                               computed=datetime.now(timezone.utc).isoformat(timespec="seconds"))
-
-
 def _init_model(path, n_node: int, nu: int, dt: float, rate=None):
     """``train --init``: the GNN model at ``path``, checked against the dataset's nodes, inputs and period (a memory
     model's network, when ``--memory RATE`` asks for the same memory)."""
@@ -221,14 +202,6 @@ def _init_model(path, n_node: int, nu: int, dt: float, rate=None):
         raise ValueError(f"--init {path} has M={model.graph.n_node} nodes, nu={model.nu}, dt={model.dt} s but --data "
                          f"has M={n_node}, nu={nu}, dt={dt} s")
     return model
-
-
-def _matching(plant, n_node: int, nu: int, dt: float):
-    """``plant`` if its nodes, inputs and period match a dataset's or model's, else a ValueError naming both."""
-    if (plant.n_node, plant.nu) != (n_node, nu) or not same_period(plant.dt, dt):
-        raise ValueError(f"--plant has M={plant.n_node} nodes, nu={plant.nu}, dt={plant.dt} s but the data/model "
-                         f"has M={n_node}, nu={nu}, dt={dt} s")
-    return plant
 
 
 def cmd_evaluate(args) -> int:
@@ -251,10 +224,10 @@ def cmd_evaluate(args) -> int:
     if plant is not None:  # each model must be one of this plant's, or a family GNN moved onto it
         for path in paths:
             model = load_any(path, plant)
-            _matching(plant, model.n_node, model.nu, model.dt)
+            matching_plant(plant, model.n_node, model.nu, model.dt)
     if not Path(args.data).is_file():
         raise FileNotFoundError(f"--data: no such file: {args.data}")
-    ds = _load_dataset(args.data)
+    ds = load_dataset_arg(args.data)
     against = plant_stamp(args) if plant is not None else data_plant_stamp(ds)
     if against is not None:  # each model trained on the plant of the data (or forced, loudly)
         for path in paths:
@@ -281,11 +254,3 @@ def _is_trunk_data(ds) -> bool:
     """Whether a dataset was collected on the built-in trunk (the robot of the paper's Table I column)."""
     plant = str(ds.meta.get("plant", ""))
     return plant == "TrunkSim()" or Path(plant).name == "trunk.json"
-
-
-def _inside(path, folder) -> bool:
-    try:
-        Path(path).resolve().relative_to(Path(folder).resolve())
-    except ValueError:
-        return False
-    return True
