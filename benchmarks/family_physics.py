@@ -14,8 +14,8 @@ every damping -20 %; a tip disc of 2x and 5x the disc mass; spine (backbone) and
   (:func:`~gnnmpc_lite.control.member.member_reference`, radius 0.4 of *this* member's reach, period 4 s, as
   ``gnnmpc-lite track --plant`` builds it), ``--settle`` s (default 0.5) then ``--seconds`` s (default 6) of
   tracking; the mean end-effector error as a percentage of the radius, and the QP failures. ``--offset-free GAIN``
-  adds the disturbance estimate (:mod:`~gnnmpc_lite.control.offset_free`) to that step, with a fresh rollout every
-  step in place of ``FAST``'s reuse (a reused nominal would keep an old estimate).
+  adds the disturbance estimate (:mod:`~gnnmpc_lite.control.offset_free`) to that step (with ``FAST``'s reused
+  prediction the estimate enters the offsets of the reused nominal).
 
 A model that sees the member's physics (``N_ATTR_PHYS`` node attributes, :mod:`gnnmpc_lite.sim.local_physics`) is
 given the member's parameters, as ``gnnmpc-lite track --plant`` gives them; the others see only the member's size.
@@ -104,7 +104,7 @@ def closed_loop(model, plant, seconds: float, settle: float, offset_free: float 
     failures, median thread CPU per period; ``offset_free``: the disturbance estimate's gain (``None``: none)."""
     from gnnmpc_lite.control.member import RADIUS_FRACTION, member_controller, member_radius, member_reference
     from gnnmpc_lite.control.offset_free import OffsetFree
-    from gnnmpc_lite.control.options import Fresh, options_for
+    from gnnmpc_lite.control.options import options_for
     from gnnmpc_lite.control.tracking import run_tracking
 
     params = plant.family_params
@@ -112,7 +112,7 @@ def closed_loop(model, plant, seconds: float, settle: float, offset_free: float 
     ref = member_reference("circle", plant, radius, PERIOD_S, seconds)
     options = options_for(model)
     if offset_free is not None:
-        options = options.replace(prediction=Fresh(), offset_free=OffsetFree(gain=offset_free))
+        options = options.replace(offset_free=OffsetFree(gain=offset_free))
     ctrl = member_controller(model, plant, ref, options, radius)
     res = run_tracking(plant, ctrl, ref, seconds, settle_seconds=settle, plan_every=0, progress=False)
     s = res.summary()

@@ -145,8 +145,9 @@ def offset_free_for(model) -> OffsetFree:
 def default_offset_free(model, plant, options: RTIOptions) -> bool:
     """Whether the default controller of ``model`` on ``plant`` with ``options`` tracks offset-free: for a
     node-state model (GNN, MLP) on the trunk and any plant that is not a member of a family (the local trunk family,
-    the sheet), whose member tuning is stated without it (:mod:`gnnmpc_lite.control.member`). The estimate changes
-    every step, so a step that reuses its prediction (``FAST``) keeps it off. The delay models (Koopman, SSM) keep
+    the sheet), whose member tuning is stated without it (:mod:`gnnmpc_lite.control.member`). A step that reuses its
+    prediction (``FAST``) keeps it off too: the fast step's figures are stated without it (with it:
+    ``benchmarks/family_physics.py --offset-free``). The delay models (Koopman, SSM) keep
     it off too: with it, Koopman's lifted condenser, which holds a constant prediction, gives way to condensing
     every step through the lifted state (46 ms against 2 ms per step, ``docs/results/baselines.md``)."""
     from .control.options import Reuse

@@ -33,6 +33,13 @@ Toeplitz) and their oracles apply unchanged. :class:`OffsetFreeModel` wraps any 
 ``rollout`` and ``linearize`` (GNN, MLP, the delay-state baselines); ``RTIOptions(offset_free=OffsetFree(...))``
 composes it. A condenser that holds its own prediction (``needs_linearization =
 False``, the lifted Koopman one) cannot see the disturbance and is refused.
+
+With a reused prediction (:class:`~gnnmpc_lite.control.options.Reuse`) the nominal is the wrapped model's own,
+:math:`\hat x_{k+1} = F(\hat x_k, \hat u_k)`, shifted and reused as without the estimate, and the estimate enters
+only the offsets, :math:`c_k + D w` with the :math:`w` of the current step (:func:`with_offset`). That is the exact
+linearization of :math:`F + D w` at that nominal (:math:`D w` is constant, so :math:`A, B` are the same), so a reused
+nominal never carries an old estimate; only the nominal differs from the fresh path's, which rolls :math:`F + D w`
+out, and any nominal serves (:mod:`~gnnmpc_lite.control.nominal`).
 """
 
 from __future__ import annotations
@@ -47,7 +54,7 @@ from .._checks import as_float_array, as_index_array
 from ..errors import NonFiniteError
 from ..gnn.linear import LinearGraphDynamics
 
-__all__ = ["OffsetFree", "OffsetFreeModel", "check_offset_free_condenser", "kalman_gain"]
+__all__ = ["OffsetFree", "OffsetFreeModel", "check_offset_free_condenser", "kalman_gain", "with_offset"]
 
 MODES = ("velocity", "state")
 

@@ -141,7 +141,7 @@ class RTIOptions:
         Precision of the prediction's forward passes (``model.with_forward_dtype``); Jacobians stay float64.
     offset_free : OffsetFree, optional
         Offset-free tracking (:mod:`~gnnmpc_lite.control.offset_free`): a disturbance estimate in the prediction.
-        Not combined with :class:`Reuse` (a reused nominal would keep an old estimate).
+        With :class:`Reuse` the estimate enters the offsets of the reused nominal, never the nominal itself.
     filter_time_constant : float, optional
         :math:`T_f` (s) of the input low-pass :func:`~gnnmpc_lite.control.signals.low_pass` (``None``: off).
     reference_shift : int
@@ -176,9 +176,6 @@ class RTIOptions:
         if self.reuses and self.sensitivities == "full" and not self.prediction.keep_sensitivities:
             raise ValueError("`Reuse(keep_sensitivities=False)` with sensitivities='full' is refused: re-linearizing "
                              "every stage runs a forward pass at every stage anyway; keep the sensitivities")
-        if self.reuses and self.offset_free is not None:
-            raise ValueError("`offset_free` and `Reuse` are not combined: the disturbance estimate changes every "
-                             "step and a reused nominal would keep the old one")
         if self.filter_time_constant is not None:
             tf = float(as_float_array(self.filter_time_constant, "filter_time_constant", ()))
             if tf < 0:

@@ -41,9 +41,8 @@ TUNING_HALF_RANGE = 8.0
 #: The trunk controller's default disturbance estimate (offset-free tracking), chosen with :data:`TRUNK_TUNING`.
 TRUNK_OFFSET_FREE = OffsetFree(gain=0.1)
 #: The trunk controller's default options: Algorithm 1 as written (:data:`~gnnmpc_lite.control.options.EXACT`) with
-#: offset-free tracking (:data:`TRUNK_OFFSET_FREE`). The estimate changes every step, so it is not combined with
-#: a reused prediction (``FAST``'s ``Reuse``); ``FAST.replace(prediction=Fresh(), offset_free=TRUNK_OFFSET_FREE)``
-#: keeps the rest of the fast step with it.
+#: offset-free tracking (:data:`TRUNK_OFFSET_FREE`). ``FAST.replace(offset_free=TRUNK_OFFSET_FREE)`` is the fast
+#: step with it (the reused nominal carries the current estimate in its offsets).
 TRUNK_OPTIONS = EXACT.replace(offset_free=TRUNK_OFFSET_FREE)
 
 

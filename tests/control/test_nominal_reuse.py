@@ -20,11 +20,11 @@ def _model(M=4, nu=2, seed=0):
     return GNNDynamics.init(chain(M), nu, 0.01, seed=seed)
 
 
-def _mismatched_loop(sensitivities, phases, every, keep, spread=False):
+def _mismatched_loop(sensitivities, phases, every, keep, spread=False, offset_free=None):
     """``(model, plant, controller, x0)``: a 4-node model controlled on another GNN as the plant, with rollout reuse
     every ``every`` steps (``keep``: kept sensitivities; ``spread``: a refresh spread over three periods; a
-    tolerance that never forces a fresh rollout)."""
-    options = RTIOptions(phases=phases, sensitivities=sensitivities,
+    tolerance that never forces a fresh rollout; ``offset_free``: the disturbance estimate)."""
+    options = RTIOptions(phases=phases, sensitivities=sensitivities, offset_free=offset_free,
                          prediction=Reuse(every=every, tol=1.0, keep_sensitivities=keep, spread=spread))
     model, plant = _model(), _model(seed=7)
     ocp = tracking_ocp(6, 4, 2, q_pos=50.0, q_vel=0.5, r=0.1, u_min=-np.ones(2), u_max=np.ones(2))
@@ -80,7 +80,6 @@ def test_the_safeguard_rolls_out_afresh_beyond_the_tolerance():
     (lambda: Reuse(tol=-1.0), "Reuse.tol"), (lambda: Reuse(tol=np.nan), "Reuse.tol"),
     (lambda: Reuse(keep_sensitivities=1), "Reuse.keep_sensitivities"),
     (lambda: RTIOptions(prediction=Reuse(keep_sensitivities=False)), "keep the sensitivities"),
-    (lambda: RTIOptions(sensitivities="frozen", prediction=Reuse(), offset_free=OffsetFree()), "are not combined"),
     (lambda: RTIOptions(prediction=20), "Fresh\\(\\) or Reuse"),
 ])
 def test_bad_reuse_options_are_refused_by_name(make, match):
@@ -114,6 +113,29 @@ def test_a_reused_step_solves_the_oracle_qp_of_its_linearization(rti, keep):
             checked += 1
         x = plant.step(x, ctrl.u_applied)
     assert checked >= 5 and ctrl.nominal_source.reused >= 5
+
+
+@pytest.mark.parametrize("keep", [False, True], ids=["new sensitivities", "kept sensitivities"])
+def test_a_reused_nominal_with_offset_free_carries_the_current_estimate_in_its_offsets(keep):
+    """Reuse with the offset-free estimate: the nominal is the model's own (``x_{k+1} = F(x_k, u_k)``, no estimate
+    in it, shifted and reused as without one), and every step's linearization is that nominal's with the offsets
+    ``c_k + D w`` of the step's current ``w``: its affine model maps each nominal stage to ``F + D w``. The QP is
+    the oracle's QP of that linearization."""
+    model, plant, ctrl, x = _mismatched_loop("frozen", "single", every=5, keep=keep, offset_free=OffsetFree(gain=0.5))
+    checked, ws = 0, []
+    for step in range(10):
+        ctrl.step(x)
+        xs, us = ctrl.nominal_source.last
+        d = ctrl.disturbance.disturbance()
+        ws.append(np.array(ctrl.disturbance.w))
+        for k in range(us.shape[0]):
+            np.testing.assert_allclose(xs[k + 1], model.step(xs[k], us[k]), rtol=1e-12, atol=1e-15)  # F, no D w
+            np.testing.assert_allclose(ctrl.last_lin.step(k, xs[k], us[k]), xs[k + 1] + d, rtol=1e-10, atol=1e-13)
+        assert_qp_close(ctrl.last_qp, condense(ctrl.last_lin, ctrl.last_ocp, x), rtol=1e-9)
+        checked += ctrl.nominal_source.was_reused and np.abs(d).max() > 0
+        x = plant.step(x, ctrl.u_applied)
+    assert checked >= 5 and ctrl.nominal_source.reused >= 5
+    assert not np.allclose(ws[-1], ws[-2])  # the estimate moves every step, and the reused steps see it
 
 
 def test_a_spread_refresh_adopts_the_jacobians_of_the_period_after_the_fresh_rollout():
