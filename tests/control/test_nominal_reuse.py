@@ -116,21 +116,26 @@ def test_a_reused_step_solves_the_oracle_qp_of_its_linearization(rti, keep):
 
 
 @pytest.mark.parametrize("keep", [False, True], ids=["new sensitivities", "kept sensitivities"])
-def test_a_reused_nominal_with_offset_free_carries_the_current_estimate_in_its_offsets(keep):
+@pytest.mark.parametrize("rti", ["single", "split"])
+def test_a_reused_nominal_with_offset_free_carries_the_current_estimate_in_its_offsets(rti, keep):
     """Reuse with the offset-free estimate: the nominal is the model's own (``x_{k+1} = F(x_k, u_k)``, no estimate
     in it, shifted and reused as without one), and every step's linearization is that nominal's with the offsets
     ``c_k + D w`` of the step's current ``w``: its affine model maps each nominal stage to ``F + D w``. The QP is
     the oracle's QP of that linearization."""
-    model, plant, ctrl, x = _mismatched_loop("frozen", "single", every=5, keep=keep, offset_free=OffsetFree(gain=0.5))
+    model, plant, ctrl, x = _mismatched_loop("frozen", rti, every=5, keep=keep, offset_free=OffsetFree(gain=0.5))
     checked, ws = 0, []
     for step in range(10):
+        d = ctrl.disturbance.disturbance()  # the estimate a split step's QP was prepared with
         ctrl.step(x)
-        xs, us = ctrl.nominal_source.last
-        d = ctrl.disturbance.disturbance()
+        if rti == "single":  # the step's own estimate; split: the prepared QP is of the next step
+            d = ctrl.disturbance.disturbance()
+            xs, us = ctrl.nominal_source.last
+            for k in range(us.shape[0]):
+                np.testing.assert_allclose(xs[k + 1], model.step(xs[k], us[k]), rtol=1e-12, atol=1e-15)  # F only
+                np.testing.assert_allclose(ctrl.last_lin.step(k, xs[k], us[k]), xs[k + 1] + d, rtol=1e-10,
+                                           atol=1e-13)
         ws.append(np.array(ctrl.disturbance.w))
-        for k in range(us.shape[0]):
-            np.testing.assert_allclose(xs[k + 1], model.step(xs[k], us[k]), rtol=1e-12, atol=1e-15)  # F, no D w
-            np.testing.assert_allclose(ctrl.last_lin.step(k, xs[k], us[k]), xs[k + 1] + d, rtol=1e-10, atol=1e-13)
+        assert np.all(np.isfinite(ctrl.u_applied))
         assert_qp_close(ctrl.last_qp, condense(ctrl.last_lin, ctrl.last_ocp, x), rtol=1e-9)
         checked += ctrl.nominal_source.was_reused and np.abs(d).max() > 0
         x = plant.step(x, ctrl.u_applied)
