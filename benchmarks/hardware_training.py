@@ -17,8 +17,8 @@ trajectories) and scored by the mean 1 s open-loop end-effector RMSE on the last
   rollouts (the recipe of the shipped trunk model, ``docs/results/training.md``), kept only where it scores better.
 
 A point's model is cached as ``<name>.npz`` with its row (the grid point, ``val_rmse_mm``, ``train_s``) as
-``<name>.json``, and reused only for the same point (a changed grid or fine-tuning retrains it); delete both to
-retrain it anyway. The stage is a task graph (:func:`training_tasks`, run by
+``<name>.json``, and reused only for the same point (a changed grid point, number of epochs or fine-tuning, or a
+fine-tuning whose starting model was retrained, retrains it); delete both to retrain it anyway. The stage is a task graph (:func:`training_tasks`, run by
 :mod:`benchmarks.taskgraph` with the collection before it and the runs after it): a row's fine-tuning starts as soon
 as its own points are done, not when the slowest point of every row is.
 """
@@ -82,8 +82,11 @@ def train_gnn_point(params, train_path, epochs, out, plant, log=LOG, init=None, 
 
     params = dict(params)
     rate = params.pop("memory", None)
+    start = None if init is None else cached_row(init)  # a fine-tuning is of the model it starts from
     point = {**{k: list(v) if isinstance(v, tuple) else v for k, v in params.items()},
-             **({"memory": rate} if rate else {}), **({"rollout": dict(rollout)} if init else {})}
+             **({"memory": rate} if rate else {}),
+             **({"rollout": dict(rollout), "start": {k: v for k, v in (start or {}).items() if k != "train_s"}}
+                if init else {"epochs": int(epochs)})}
     row = cached_row(out, point)
     if row is not None:
         log(f"  {Path(out).stem}: cached, validation RMSE {row['val_rmse_mm']:.3f} mm")

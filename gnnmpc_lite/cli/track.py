@@ -113,7 +113,7 @@ def track_main(args) -> dict:
         options = options_for(model) if step == "auto" else STEP_PRESETS[step]
         preset = next((name for name, o in STEP_PRESETS.items() if o == options), "custom")
         offset_free = getattr(args, "offset_free", None)
-        if offset_free is None:  # the default: on where the step can carry it (registry.default_offset_free)
+        if offset_free is None:  # the default: registry.default_offset_free
             offset_free = default_offset_free(model, plant, options)
         if offset_free:
             options = options.replace(offset_free=offset_free_for(model))

@@ -47,7 +47,7 @@ from ..ocp import OCP
 from ..qp import QPSolver, QPStatus
 from ..terms import CostTerms, NodeRows
 from .nominal import NominalSource, shifted_plan_nominal
-from .offset_free import OffsetFreeModel, with_offset
+from .offset_free import OffsetFreeModel
 from .options import EXACT, Hooks, RTIOptions
 from .preparation import Preparation, prepared_qp
 from .parts import MODEL_FAILURES, as_measurement, check_parts, fallback_plan, hook_result, solved
@@ -243,7 +243,7 @@ class SQPRTIController:
         nominal = self.nominal_source.nominal(model, x_start, self._shifted_plan(), self._shape)
         t1 = time.perf_counter() if nominal.x_hat is not None else t0  # else the rollout is in the sweep
         x_hat, lin = self.nominal_source.linearization(model, x_start, nominal)
-        lin = with_offset(lin, self.disturbance.disturbance()) if reused_of else lin
+        lin = self.disturbance.with_estimate(lin) if reused_of else lin
         times["shift"] += t1 - t0
         times["linearize"] += time.perf_counter() - t1
         return x_hat, nominal.u_hat, lin

@@ -39,13 +39,14 @@ With a reused prediction (:class:`~gnnmpc_lite.control.options.Reuse`) the nomin
 only the offsets, :math:`c_k + D w` with the :math:`w` of the current step (:func:`with_offset`). That is the exact
 linearization of :math:`F + D w` at that nominal (:math:`D w` is constant, so :math:`A, B` are the same), so a reused
 nominal never carries an old estimate; only the nominal differs from the fresh path's, which rolls :math:`F + D w`
-out, and any nominal serves (:mod:`~gnnmpc_lite.control.nominal`).
+out, and any nominal serves (:mod:`~gnnmpc_lite.control.nominal`). The hooks' rows and the reuse safeguard's
+deviation are then taken at that nominal too.
 """
 
 from __future__ import annotations
 
 import inspect
-
+import weakref
 from dataclasses import dataclass
 
 import numpy as np
@@ -180,6 +181,7 @@ class OffsetFreeModel:
         self.b = None  # reference correction (M, 3), m
         self._pred = None  # F(x(t), u(t)) + D w: the prediction of the next measurement
         self._fresh = None  # the measurement the reference correction has not yet seen
+        self._handed = None  # (lin, its with_estimate result) last handed to the condenser
 
     def __getattr__(self, name):  # graph, n_node, kind, ... of the wrapped model
         if name in ("inner", "settings", "_step", "_sweeps"):
@@ -229,6 +231,18 @@ class OffsetFreeModel:
             self.w[:] = 0.0
             self.b[:] = 0.0
         self._pred = self._fresh = None
+        self._handed = None
+
+    def with_estimate(self, lin: LinearGraphDynamics) -> LinearGraphDynamics:
+        r"""The wrapped model's linearization ``lin`` with offsets :math:`c_k + D w` of the current estimate (a reused
+        nominal, module docstring). Where ``lin`` is the last one shifted by a stage (``lin.shifted_from``), so is the
+        result of the last result, and a condenser may shift its input responses (they read only ``A``, ``B``)."""
+        out = with_offset(lin, self.disturbance())
+        parent, last = getattr(lin, "shifted_from", None), self._handed
+        if out is not lin and parent is not None and last is not None and parent() is last[0]:
+            object.__setattr__(out, "shifted_from", weakref.ref(last[1]))
+        self._handed = (lin, out)
+        return out
 
     def observe(self, x) -> None:
         r"""Measurement :math:`x(t+1)` ``(M, nx)`` (trusted, finite): update :math:`w` from the stored prediction's

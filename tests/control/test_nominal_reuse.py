@@ -115,25 +115,35 @@ def test_a_reused_step_solves_the_oracle_qp_of_its_linearization(rti, keep):
     assert checked >= 5 and ctrl.nominal_source.reused >= 5
 
 
-@pytest.mark.parametrize("keep", [False, True], ids=["new sensitivities", "kept sensitivities"])
+@pytest.mark.parametrize("sens, keep", [("frozen", False), ("frozen", True), ("full", True)],
+                         ids=["frozen, new sensitivities", "frozen, kept", "full, kept"])
 @pytest.mark.parametrize("rti", ["single", "split"])
-def test_a_reused_nominal_with_offset_free_carries_the_current_estimate_in_its_offsets(rti, keep):
+def test_a_reused_nominal_with_offset_free_carries_the_current_estimate_in_its_offsets(sens, rti, keep):
     """Reuse with the offset-free estimate: the nominal is the model's own (``x_{k+1} = F(x_k, u_k)``, no estimate
     in it, shifted and reused as without one), and every step's linearization is that nominal's with the offsets
     ``c_k + D w`` of the step's current ``w``: its affine model maps each nominal stage to ``F + D w``. The QP is
-    the oracle's QP of that linearization."""
-    model, plant, ctrl, x = _mismatched_loop("frozen", rti, every=5, keep=keep, offset_free=OffsetFree(gain=0.5))
-    checked, ws = 0, []
+    the oracle's QP of that linearization. With full, kept sensitivities a reused step's linearization is the last
+    one shifted by a stage (``shifted_from``), so the condenser can shift its input responses as without the
+    estimate."""
+    model, plant, ctrl, x = _mismatched_loop(sens, rti, every=5, keep=keep, offset_free=OffsetFree(gain=0.5))
+    checked, ws, chained, last = 0, [], 0, None
     for step in range(10):
         d = ctrl.disturbance.disturbance()  # the estimate a split step's QP was prepared with
         ctrl.step(x)
-        if rti == "single":  # the step's own estimate; split: the prepared QP is of the next step
+        parent = getattr(ctrl.last_lin, "shifted_from", None)
+        chained += parent is not None and last is not None and parent() is last
+        last = ctrl.last_lin
+        if rti == "single" and ctrl.nominal_source.last is not None:  # split: the prepared QP is of the next step
             d = ctrl.disturbance.disturbance()
             xs, us = ctrl.nominal_source.last
             for k in range(us.shape[0]):
                 np.testing.assert_allclose(xs[k + 1], model.step(xs[k], us[k]), rtol=1e-12, atol=1e-15)  # F only
-                np.testing.assert_allclose(ctrl.last_lin.step(k, xs[k], us[k]), xs[k + 1] + d, rtol=1e-10,
-                                           atol=1e-13)
+                if sens == "frozen":  # full: each stage linearized at its own nominal state, exact there too
+                    np.testing.assert_allclose(ctrl.last_lin.step(k, xs[k], us[k]), xs[k + 1] + d, rtol=1e-10,
+                                               atol=1e-13)
+                else:
+                    np.testing.assert_allclose(ctrl.last_lin.step(k, xs[k], us[k]), xs[k + 1] + d, rtol=1e-9,
+                                               atol=1e-12)
         ws.append(np.array(ctrl.disturbance.w))
         assert np.all(np.isfinite(ctrl.u_applied))
         assert_qp_close(ctrl.last_qp, condense(ctrl.last_lin, ctrl.last_ocp, x), rtol=1e-9)
@@ -141,6 +151,7 @@ def test_a_reused_nominal_with_offset_free_carries_the_current_estimate_in_its_o
         x = plant.step(x, ctrl.u_applied)
     assert checked >= 5 and ctrl.nominal_source.reused >= 5
     assert not np.allclose(ws[-1], ws[-2])  # the estimate moves every step, and the reused steps see it
+    assert (chained >= 5) == (sens == "full" and keep)
 
 
 def test_a_spread_refresh_adopts_the_jacobians_of_the_period_after_the_fresh_rollout():

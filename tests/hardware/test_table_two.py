@@ -126,8 +126,16 @@ def test_a_grid_point_trained_in_a_worker_process_is_the_serial_one(tmp_path):
     before = (tmp_path / "serial.npz").stat().st_mtime_ns
     again = train_gnn_point(GNN_GRID[1], data, 2, tmp_path / "serial.npz", stamp, log=lambda s: None)
     assert again == serial and (tmp_path / "serial.npz").stat().st_mtime_ns == before  # cached: not retrained
+    fewer = train_gnn_point(GNN_GRID[1], data, 1, tmp_path / "serial.npz", stamp, log=lambda s: None)
+    assert fewer["epochs"] == 1 and untimed(fewer) != untimed(serial)  # fewer epochs: retrained, not served
+    tune = dict(rollout_steps=2, lr=1e-4, epochs=1)
+    fine = lambda: train_gnn_point(GNN_GRID[1], data, 1, tmp_path / "fine.npz", stamp,  # noqa: E731
+                                   log=lambda s: None, init=tmp_path / "serial.npz", rollout=tune)
+    first = fine()
+    assert first["start"] == untimed(fewer) and untimed(fine()) == untimed(first)  # same start: served
     other = train_gnn_point(GNN_GRID[0], data, 1, tmp_path / "serial.npz", stamp, log=lambda s: None)
     assert "psi_hidden" not in other and untimed(other) != untimed(serial)  # another point: retrained, not served
+    assert fine()["start"] == untimed(other)  # its starting model was retrained: so is the fine-tuning
 
 
 def test_the_rollout_fine_tuning_is_a_number_of_epochs_not_a_time_budget():
