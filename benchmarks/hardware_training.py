@@ -18,9 +18,9 @@ trajectories) and scored by the mean 1 s open-loop end-effector RMSE on the last
 
 A point's model is cached as ``<name>.npz`` with its row (the grid point, ``val_rmse_mm``, ``train_s``) as
 ``<name>.json``, and reused only for the same point (a changed grid point, number of epochs or fine-tuning, or a
-fine-tuning whose starting model was retrained, retrains it); delete both to retrain it anyway. The stage is a task graph (:func:`training_tasks`, run by
-:mod:`benchmarks.taskgraph` with the collection before it and the runs after it): a row's fine-tuning starts as soon
-as its own points are done, not when the slowest point of every row is.
+fine-tuning whose starting model was retrained, retrains it); delete both to retrain it anyway. The stage is a task
+graph (:func:`training_tasks`, run by :mod:`benchmarks.taskgraph` with the collection before it and the runs after
+it): a row's fine-tuning starts as soon as its own points are done, not when the slowest point of every row is.
 """
 
 from __future__ import annotations

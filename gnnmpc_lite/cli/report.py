@@ -122,7 +122,7 @@ def _computed_report(args, path) -> int:
     t0 = time.perf_counter()
     where = f"rest of {Path(args.plant).name}" if plant is not None else "rest from the data's initial states"
     report = dated_report(stability_report(model, rest, ds.x, ds.u, max_states=args.max_states),
-                    f"{Path(args.data).name} ({ds.n_traj} trajectories; {where})")
+                          f"{Path(args.data).name} ({ds.n_traj} trajectories; {where})")
     print(f"{path.name} on {Path(args.data).name} ({ds.n_traj} trajectories; {where}; "
           f"{time.perf_counter() - t0:.1f} s):")
     print(f"  {_plant_line(path)}")

@@ -105,7 +105,8 @@ def cmd_train(args) -> int:
         raise ValueError(f"--eval {args.eval} has {held.x.shape[-2]} nodes and {held.u.shape[-1]} inputs but --data "
                          f"has {ds.x.shape[-2]} nodes and {ds.u.shape[-1]} inputs")
     rate = getattr(args, "memory", None)
-    plant = None if args.plant is None else matching_plant(plant_for_structure(args), ds.x.shape[-2], ds.u.shape[-1], ds.dt)
+    plant = None if args.plant is None else matching_plant(plant_for_structure(args), ds.x.shape[-2], ds.u.shape[-1],
+                                                           ds.dt)
     if rate is not None:  # a memory model: its network trains on the memory features of the recorded inputs
         from ..gnn.memory import memory_dataset
 
@@ -139,8 +140,8 @@ def cmd_train(args) -> int:
                          f"than {args.lr:g})")
     x_held, u_held = (ds.x[n_tr:], ds.u[n_tr:]) if held is ds else (held.x, held.u)
     report = dated_report(stability_report(model, rest, x_held, u_held),
-                    f"the validation trajectories of {Path(args.data).name} ({n_val} trajectories)" if held is ds
-                    else f"{Path(args.eval).name} ({held.n_traj} trajectories)")
+                          f"the validation trajectories of {Path(args.data).name} ({n_val} trajectories)" if held is ds
+                          else f"{Path(args.eval).name} ({held.n_traj} trajectories)")
     if rate is not None:
         from ..gnn.memory import InputMemory
 
