@@ -3,7 +3,7 @@ baselines, in worker processes, every point cached.
 
 Used by :mod:`benchmarks.hardware_table`. Every task is a module function of plain arguments (paths, dicts, a
 plant stamp), so a worker process runs it as the main one does: the same seeds and one BLAS thread give the same
-bits as a serial run (``tests/hardware/test_hil_profile.py``).
+bits as a serial run (``tests/hardware/test_table_two.py``).
 
 The node models' grids, each point trained from scratch on the baselines' split (the first nine tenths of the
 trajectories) and scored by the mean 1 s open-loop end-effector RMSE on the last tenth:
@@ -173,10 +173,10 @@ def training_tasks(kinds, work: Path, train_of: dict, epochs: int, quick: bool, 
                               _size(params)))
         rollout = work / f"hil_{kind}_rollout.npz"
 
-        def rollout_args(results, keys=keys, points=points, kind=kind, rollout=rollout):
-            row, best = min(zip((results[k] for k in keys), points), key=lambda rp: rp[0]["val_rmse_mm"])
-            params = {k: v for k, v in row.items() if k not in ("val_rmse_mm", "train_s", "rollout")}
-            return (params, train_of[kind], epochs, rollout, plant, LOG, best, ROLLOUT_QUICK if quick else ROLLOUT)
+        def rollout_args(results, keys=keys, grid=grid, points=points, kind=kind, rollout=rollout):
+            best = min(range(len(keys)), key=lambda i: results[keys[i]]["val_rmse_mm"])  # the first of equals
+            return (grid[best], train_of[kind], epochs, rollout, plant, LOG, points[best],
+                    ROLLOUT_QUICK if quick else ROLLOUT)
 
         def select_args(results, keys=keys, points=points, label=label, kind=kind, rollout=rollout, out=out):
             rows = [results[k] for k in keys] + [results[f"{kind}/rollout"]]

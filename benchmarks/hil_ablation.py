@@ -1,9 +1,10 @@
 """Which hardware effect costs which model: Table II's circle on the ``hil`` profile with one effect removed at a time.
 
 Table II (:mod:`benchmarks.hardware_table`) puts every memoryless model at 4-6 mm on the hardware-like profile and
-the GNN with an actuator memory at 1-2 mm. This ablation says where those millimetres come from. Each shipped ``hil`` model (``data/hil_*.npz``, trained
-through the robot interface on the full profile) runs the Table II circle (40 mm, period 10 s, one period after a
-1 s settle, plant seed 7, the tuning Table II chose for it, stored in ``data/hardware_table.json``) on
+the GNN with an actuator memory at 1-2 mm. This ablation says where those millimetres come from. Each shipped
+``hil`` model (``data/hil_*.npz``, trained through the robot interface on the full profile) runs the Table II
+circle (40 mm, period 10 s, one period after a 1 s settle, plant seed 7, the tuning Table II chose for it, stored in
+``data/hardware_table.json``) on
 
 * the full profile (Table II's plant),
 * the full profile with one effect switched off (:data:`EFFECTS`: each a set of

@@ -2,7 +2,7 @@
 
 Every task is a module function of plain arguments (paths, dicts, a plant stamp), so a worker process of the
 standard library's pool runs it as the main process does: with the same seeds and one BLAS thread, a task gives the
-bits of a serial run wherever it runs (``tests/hardware/test_hil_profile.py``). Only the order of the work depends
+bits of a serial run wherever it runs (``tests/hardware/test_table_two.py``). Only the order of the work depends
 on ``jobs``, never its results.
 """
 

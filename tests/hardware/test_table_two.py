@@ -46,6 +46,8 @@ def test_table_two_quick_run_assembles_every_model_and_the_improvement(tmp_path)
     for lab in GNN_ROWS:  # one one-step point and its rollout fine-tuning, each with its row
         grid = rec["models"][lab]["grid_models"]
         assert len(grid) == 2 and "rollout" in grid[1] and all(np.isfinite(g["val_rmse_mm"]) for g in grid)
+        # the fine-tuning's row names the point it started from, and not that point's one-step epochs as its own
+        assert grid[1]["start"] == {k: v for k, v in grid[0].items() if k != "train_s"} and "epochs" not in grid[1]
     assert rec["models"]["GNN-memory"]["grid_models"][0]["memory"] == 1.0
     labels = [lab for lab, _ in KINDS]
     assert list(rec["models"]) == labels and rec["missing"] == []
